@@ -1,0 +1,39 @@
+"""What every command shares: turning topotraj errors into one clear line and a non-zero exit."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from typing import Callable, TypeVar
+
+import typer
+from rich.console import Console
+
+from topotraj.toolkit.errors import TopotrajError
+
+console = Console()
+err_console = Console(stderr=True)
+
+F = TypeVar("F", bound=Callable)
+
+
+def fail(message: str, code: int = 1) -> None:
+    """Print ``message`` as one line on stderr and exit with ``code``."""
+    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def user_errors(fn: F) -> F:
+    """Decorator for command functions: a :class:`TopotrajError` becomes one line, not a traceback."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except TopotrajError as e:
+            fail(str(e))
+        except KeyboardInterrupt:
+            err_console.print("interrupted; rerun the same command to resume", highlight=False)
+            sys.exit(130)
+
+    return wrapper  # type: ignore[return-value]

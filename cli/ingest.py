@@ -1,0 +1,81 @@
+"""``topotraj ingest`` and ``topotraj label``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+from rich.table import Table
+
+from topotraj.toolkit.errors import TopotrajError
+from topotraj.toolkit.ingest import IngestOptions, ingest_recording, load_map
+from topotraj.toolkit.labels.samples import LabelParams
+from topotraj.toolkit.relabel import relabel_store
+from topotraj.toolkit.shards.store import find_stores
+
+from ._common import console, err_console, fail, user_errors
+from .progress import stage_bars
+
+
+def _label_params(spacing: float, include_current: bool) -> LabelParams:
+    return LabelParams(keyframe_spacing_m=spacing, include_current=include_current)
+
+
+@user_errors
+def ingest_command(
+    sources: List[Path] = typer.Argument(..., help="Recordings: KITTI raw drive folders, reference keyframe CSVs, .mcap, .bag, ROS2 bag folders."),
+    out: Path = typer.Option(..., "-o", "--out", help="Output folder; one <recording>.zarr store per recording."),
+    map_path: Optional[Path] = typer.Option(None, "--map", help="Topometric map (build-map output or any click file) to label against."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Rebuild stores that are already complete (default: skip them)."),
+    keyframe_spacing: float = typer.Option(2.0, "--keyframe-spacing", help="Keep a frame every this many metres of travel."),
+    include_current: bool = typer.Option(True, "--include-current/--exclude-current", help="Ground truth starts at the current keyframe (reference) or at the next one."),
+    no_calib: bool = typer.Option(False, "--no-calib", help="KITTI: ignore calib_imu_to_velo.txt and use the default extrinsics."),
+    sensor_height: float = typer.Option(1.73, "--sensor-height", help="LiDAR height above the ground in metres (z shift)."),
+) -> None:
+    """Turn recordings into labelled shard stores (zarr v3)."""
+    topomap = load_map(map_path) if map_path else None
+    options = IngestOptions(
+        labels=_label_params(keyframe_spacing, include_current),
+        overwrite=overwrite,
+        source_options={"use_calib": not no_calib, "sensor_height_m": sensor_height},
+    )
+    results, failures = [], []
+    for src in sources:
+        try:
+            with stage_bars(src.name) as progress:
+                results.append(ingest_recording(src, out, topomap, options, progress))
+        except TopotrajError as e:
+            failures.append((src, str(e)))
+            err_console.print(f"[bold red]failed:[/] {e}", highlight=False, soft_wrap=True)
+    table = Table(title=f"ingest → {out}")
+    for col in ("recording", "store", "frames", "keyframes", "samples", "route dist. median (m)", "note"):
+        table.add_column(col)
+    for r in results:
+        s = r.stats
+        table.add_row(
+            Path(r.source).name, r.store.name, str(s.get("frames", "")), str(s.get("keyframes", "")), str(r.samples),
+            f"{s['route_distance_median_m']:.2f}" if "route_distance_median_m" in s else "",
+            "skipped: complete (use --overwrite)" if r.skipped else (f"{s['route_far_matches']} route matches > 5 m" if s.get("route_far_matches") else ""),
+        )
+    console.print(table)
+    if failures:
+        fail(f"{len(failures)} of {len(sources)} recording(s) failed: " + "; ".join(f"{p.name}: {m}" for p, m in failures))
+
+
+@user_errors
+def label_command(
+    data: Path = typer.Argument(..., help="A store or the output folder of topotraj ingest."),
+    map_path: Path = typer.Option(..., "--map", help="Topometric map to (re)label against."),
+    keyframe_spacing: Optional[float] = typer.Option(None, "--keyframe-spacing", help="New keyframe spacing in metres (only for stores without LiDAR BEV)."),
+    include_current: Optional[bool] = typer.Option(None, "--include-current/--exclude-current", help="Ground truth starts at the current keyframe or the next one."),
+) -> None:
+    """Recompute the labels of existing stores from their stored poses (the recordings are not read)."""
+    topomap = load_map(map_path)
+    stores = find_stores(data)
+    if not stores:
+        fail(f"{data} holds no shard stores (*.zarr); run topotraj ingest first")
+    for path in stores:
+        with stage_bars(path.name) as progress:
+            n = relabel_store(path, topomap, keyframe_spacing_m=keyframe_spacing, include_current=include_current, progress=progress)
+        console.print(f"{path.name}: {n} samples labelled against {map_path.name}")

@@ -1,0 +1,78 @@
+"""The evaluation report: JSON (``schemas/eval-report.schema.json``) and a per-sample CSV."""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import json
+from pathlib import Path
+
+from ..files import atomic_write_text
+from ..version import TOOL_VERSION
+from .evaluate import EvalConfig, RecordingResult, mean_std, pooled
+
+REPORT_SCHEMA_VERSION = 1
+HEADLINE = ("FDE", "minADE_1", "HitRate_1", "minADE_2", "HitRate_2", "minADE_3", "HitRate_3", "Hausdorff")
+"""The paper's report keys, in table order (the _2/_3 keys exist only for multimodal predictors)."""
+
+
+def _perturbation(results: list[RecordingResult], config: EvalConfig) -> list[dict]:
+    out = []
+    for level in config.levels_m:
+        reps = pooled(results, level)
+        if not reps:
+            continue
+        mean, std = mean_std(reps)
+        out.append({"offset_m": float(level), "repeats": len(reps), "mean": mean, "std": std})
+    return out
+
+
+def build_report(model: str, data: str, results: list[RecordingResult], config: EvalConfig) -> dict:
+    """The report dict. ``metrics`` are at the unperturbed level (or the first level given)."""
+    perturbation = _perturbation(results, config)
+    base = next((p for p in perturbation if p["offset_m"] == 0.0), perturbation[0] if perturbation else None)
+    recordings = []
+    for r in results:
+        levels = []
+        for level, reps in r.by_level.items():
+            mean, std = mean_std(reps)
+            levels.append({"offset_m": float(level), "repeats": len(reps), "mean": mean, "std": std})
+        recordings.append({"name": r.name, "samples": r.samples, "perturbation": levels})
+    return {
+        "kind": "topotraj-eval-report",
+        "schema_version": REPORT_SCHEMA_VERSION,
+        "tool_version": TOOL_VERSION,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "model": model,
+        "data": data,
+        "metric_variant": config.variant,
+        "seed": config.seed,
+        "perturb_mode": config.perturb_mode,
+        "samples": sum(r.samples for r in results),
+        "metrics": base["mean"] if base else {},
+        "perturbation": perturbation,
+        "recordings": recordings,
+    }
+
+
+def write_report(report: dict, path: Path | str) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps(report, indent=2) + "\n")
+    return path
+
+
+def write_rows_csv(results: list[RecordingResult], path: Path | str) -> Path:
+    """One line per sample, level and repeat, with every per-sample metric."""
+    path = Path(path)
+    rows = [row for r in results for row in r.rows]
+    keys: list[str] = []
+    for row in rows:
+        keys.extend(k for k in row if k not in keys)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    tmp.replace(path)
+    return path

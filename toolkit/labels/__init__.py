@@ -1,0 +1,1 @@
+"""Labels: keyframes, ground truth, local route and the label rasters."""

@@ -1,0 +1,137 @@
+"""From a pose track and a map to per-sample labels: keyframes, future/past ground truth, local route."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ..geo import world_to_ego
+from ..track import PoseTrack
+from .keyframes import select_keyframes
+from .route import RouteParams, local_route, track_along_route
+
+
+@dataclass(frozen=True)
+class LabelParams:
+    """Everything that decides the labels; stored in every shard so a store says how it was made.
+
+    include_current: the ground truth starts at the current keyframe (point 0 ≈ (0, 0)), as in the
+        reference; False starts at the next keyframe.
+    num_past: how many previous keyframes are stored (nearest first, NaN-padded); samples with fewer
+        than ``min_past`` are dropped.
+    """
+
+    keyframe_spacing_m: float = 2.0
+    num_future: int = 10
+    include_current: bool = True
+    num_past: int = 10
+    min_past: int = 2
+    road_width_m: float = 2.0
+    target_scale: float = 0.25
+    route: RouteParams = field(default_factory=RouteParams)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "LabelParams":
+        d = dict(d)
+        d["route"] = RouteParams(**d.get("route", {}))
+        return cls(**d)
+
+
+@dataclass
+class SampleLabels:
+    """Labels of N samples (metres, ego frame of each sample's keyframe; NaN pads short rows).
+
+    Attributes:
+        track_index: (N,) int64 index into the pose track of each sample's keyframe.
+        keyframe_rank: (N,) int64 position of that keyframe among all keyframes of the drive.
+        t_ns: (N,) int64 keyframe time.
+        pose: (N, 3) float64 UTM x, y, yaw_rad.
+        future: (N, F, 2) float32 next keyframes (from the current one when include_current).
+        past: (N, P, 2) float32 previous keyframes, nearest first.
+        route: (N, R, 2) float32 local route ahead, from the matched vertex, near → far.
+        route_past: (N, R, 2) float32 local route behind, nearest first.
+        route_index: (N,) int64 matched map vertex.
+        route_distance_m: (N,) float32 distance from the vehicle to the matched vertex.
+        stats: counts of keyframes, dropped samples and far route matches.
+    """
+
+    track_index: np.ndarray
+    keyframe_rank: np.ndarray
+    t_ns: np.ndarray
+    pose: np.ndarray
+    future: np.ndarray
+    past: np.ndarray
+    route: np.ndarray
+    route_past: np.ndarray
+    route_index: np.ndarray
+    route_distance_m: np.ndarray
+    stats: dict
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+
+def _pad(rows: np.ndarray, length: int) -> np.ndarray:
+    out = np.full((length, 2), np.nan, dtype=np.float32)
+    out[: len(rows)] = rows[:length]
+    return out
+
+
+def build_labels(track: PoseTrack, route_xy: np.ndarray, params: LabelParams = LabelParams()) -> SampleLabels:
+    """Keyframes of ``track`` and their labels against the map polyline ``route_xy`` (M, 2, UTM).
+
+    A keyframe becomes a sample when it has ``num_future`` future points (counting itself when
+    ``include_current``) and ``min_past`` previous keyframes.
+    """
+    kf = select_keyframes(track.xy, params.keyframe_spacing_m)
+    poses = track.poses[kf]
+    rt = track_along_route(poses[:, :2], route_xy, params.route)
+    first_future = 0 if params.include_current else 1
+    keep = []
+    for rank in range(len(kf)):
+        if rank < params.min_past:
+            continue
+        if rank + first_future + params.num_future > len(kf):
+            break
+        keep.append(rank)
+    keep_a = np.asarray(keep, dtype=np.int64)
+    n, f, p, r = len(keep_a), params.num_future, params.num_past, params.route.points
+    future = np.empty((n, f, 2), np.float32)
+    past = np.empty((n, p, 2), np.float32)
+    route = np.empty((n, r, 2), np.float32)
+    route_past = np.empty((n, r, 2), np.float32)
+    kxy = poses[:, :2]
+    for i, rank in enumerate(keep_a):
+        pose = poses[rank]
+        future[i] = world_to_ego(kxy[rank + first_future : rank + first_future + f], pose)
+        past[i] = _pad(world_to_ego(kxy[max(rank - p, 0) : rank][::-1], pose), p)
+        ahead, behind = local_route(route_xy, int(rt.index[rank]), pose, r)
+        route[i] = _pad(ahead, r)
+        route_past[i] = _pad(behind, r)
+    stats = {
+        "frames": int(len(track)),
+        "keyframes": int(len(kf)),
+        "samples": int(n),
+        "dropped_short_past": int(min(params.min_past, len(kf))),
+        "dropped_short_future": int(max(0, len(kf) - params.min_past - n)),
+        "route_far_matches": int(rt.far[keep_a].sum()) if n else 0,
+        "route_distance_median_m": float(np.median(rt.distance_m[keep_a])) if n else float("nan"),
+        "route_distance_max_m": float(np.max(rt.distance_m[keep_a])) if n else float("nan"),
+    }
+    return SampleLabels(
+        track_index=kf[keep_a],
+        keyframe_rank=keep_a,
+        t_ns=track.t_ns[kf[keep_a]],
+        pose=poses[keep_a],
+        future=future,
+        past=past,
+        route=route,
+        route_past=route_past,
+        route_index=rt.index[keep_a],
+        route_distance_m=rt.distance_m[keep_a].astype(np.float32),
+        stats=stats,
+    )

@@ -1,0 +1,1 @@
+"""Shard stores: the zarr v3 layout, writing and reading."""

@@ -1,0 +1,86 @@
+"""The shard store layout: one zarr v3 group per recording. The single source of truth for array
+names, dtypes, shapes and chunking, used by the writer, the reader, ``inspect`` and docs/formats.md.
+
+Three kinds of arrays (first axis):
+- ``track/*``: every pose frame of the recording (T) — lets ``topotraj label`` recompute labels;
+- ``keyframes/*`` and ``bev``: every keyframe (K) — the BEV is per keyframe so label changes that keep
+  the keyframes never need the LiDAR again;
+- everything at the root: one row per sample (N); ``sample_keyframe`` points into the keyframes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..grid import BevGrid
+
+SCHEMA_NAME = "topotraj.shard"
+SCHEMA_VERSION = 1
+STORE_SUFFIX = ".zarr"
+PARTIAL_SUFFIX = ".zarr.partial"
+
+SAMPLES_PER_SHARD = 64
+"""Large per-sample arrays: one sample per inner chunk, this many per shard file."""
+
+LARGE_ROW_BYTES = 16 * 1024
+"""Arrays whose row is at least this big get per-sample chunks inside shards; smaller ones one chunk."""
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    """One array of the store: name (path in the group), dtype, trailing shape, axis, meaning."""
+
+    name: str
+    dtype: str
+    tail: tuple[int, ...]
+    axis: str  # "T" track frames, "K" keyframes, "N" samples
+    doc: str
+    optional: bool = False
+
+
+def array_specs(grid: BevGrid, num_future: int, num_past: int, route_points: int, target_scale: float) -> list[ArraySpec]:
+    """All arrays of a store for the given grid and label sizes."""
+    h, w = grid.shape
+    th, tw = grid.scaled_shape(target_scale)
+    f, p, r = num_future, num_past, route_points
+    return [
+        ArraySpec("track/t_ns", "int64", (), "T", "pose time, ns (KITTI: local time read as UTC)"),
+        ArraySpec("track/pose", "float64", (3,), "T", "UTM easting, northing (m), yaw (rad, 0 = east, CCW)"),
+        ArraySpec("track/latlon", "float64", (2,), "T", "WGS84 latitude, longitude (deg)"),
+        ArraySpec("track/frame_index", "int64", (), "T", "index of the pose in its source (oxts file number, message number)"),
+        ArraySpec("keyframes/track_index", "int64", (), "K", "row of track/* of each keyframe"),
+        ArraySpec("keyframes/t_ns", "int64", (), "K", "keyframe time, ns"),
+        ArraySpec("keyframes/pose", "float64", (3,), "K", "keyframe UTM x, y (m), yaw (rad)"),
+        ArraySpec("keyframes/scan_index", "int64", (), "K", "scan of the source rasterised for this keyframe (-1: none)", optional=True),
+        ArraySpec("keyframes/scan_dt_ns", "int64", (), "K", "scan time minus keyframe time, ns", optional=True),
+        ArraySpec("bev", "uint8", (3, h, w), "K", "LiDAR BEV: intensity, height, density, quantised v·255", optional=True),
+        ArraySpec("sample_keyframe", "int64", (), "N", "row of keyframes/* (and bev) of each sample"),
+        ArraySpec("t_ns", "int64", (), "N", "sample time, ns"),
+        ArraySpec("pose", "float64", (3,), "N", "sample UTM x, y (m), yaw (rad)"),
+        ArraySpec("future", "float32", (f, 2), "N", "future ground truth, ego metres (x right, y forward), near → far"),
+        ArraySpec("past", "float32", (p, 2), "N", "past keyframes, ego metres, nearest first, NaN-padded"),
+        ArraySpec("route", "float32", (r, 2), "N", "local route ahead from the matched vertex, ego metres, NaN-padded"),
+        ArraySpec("route_past", "float32", (r, 2), "N", "local route behind, ego metres, nearest first, NaN-padded"),
+        ArraySpec("route_index", "int64", (), "N", "matched map vertex"),
+        ArraySpec("route_distance_m", "float32", (), "N", "distance vehicle → matched map vertex, m"),
+        ArraySpec("route_mask", "uint8", (h, w), "N", "route drawn 0/1 on the full grid (input channel 4)"),
+        ArraySpec("traj_mask", "uint8", (th, tw), "N", "past + future ground truth drawn 0/1 at target scale"),
+        ArraySpec("heatmap", "float16", (f, th, tw), "N", "one Gaussian per future waypoint at target scale"),
+    ]
+
+
+def chunking(spec: ArraySpec, n: int) -> tuple[tuple[int, ...], tuple[int, ...] | None]:
+    """(chunks, shards) for an array of ``n`` rows."""
+    import numpy as np
+
+    row_bytes = int(np.prod(spec.tail, dtype=np.int64)) * np.dtype(spec.dtype).itemsize
+    n = max(n, 1)
+    if row_bytes >= LARGE_ROW_BYTES:
+        return (1, *spec.tail), (min(SAMPLES_PER_SHARD, n), *spec.tail)
+    return (n, *spec.tail), None
+
+
+LABEL_ARRAYS = (
+    "sample_keyframe t_ns pose future past route route_past route_index route_distance_m route_mask traj_mask heatmap".split()
+)
+"""The arrays ``topotraj label`` rewrites."""

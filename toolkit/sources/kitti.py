@@ -1,0 +1,240 @@
+"""KITTI raw drives: ``<date>/<date>_drive_NNNN_sync/{oxts,velodyne_points}`` plus ``<date>/calib_*.txt``.
+
+Reads the 30-field OXTS packets (blank lines, gaps, the 2011_10_03 float-formatted flag fields),
+nanosecond local timestamps, Velodyne ``.bin`` scans and the IMU→Velodyne calibration.
+pykitti is the independent reader the tests compare against.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from ..errors import InputFormatError, SourceError
+from ..files import sha256_file
+from ..geo import meridian_convergence, utm_crs_for, wgs84_to_utm
+from ..track import PoseTrack
+from .base import DEFAULT_SENSOR_HEIGHT_M, Scan, SourceInfo
+
+OXTS_FIELDS = (
+    "lat lon alt roll pitch yaw vn ve vf vl vu ax ay az af al au wx wy wz wf wl wu "
+    "pos_accuracy vel_accuracy navstat numsats posmode velmode orimode"
+).split()
+"""The 30 OXTS packet fields, in file order (KITTI raw ``dataformat.txt``)."""
+
+VELO_TO_EGO = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+"""Rotation from a forward-left-up frame (Velodyne, IMU) to ego right-forward-up: ego x = −y, ego y = x."""
+
+
+def parse_kitti_timestamps(path: Path) -> np.ndarray:
+    """``timestamps.txt`` → (N,) int64 nanoseconds of the local time string read as UTC; blank lines → -1."""
+    lines = path.read_text().splitlines()
+    out = np.full(len(lines), -1, dtype=np.int64)
+    for i, line in enumerate(lines):
+        s = line.strip()
+        if not s:
+            continue
+        try:
+            out[i] = np.datetime64(s.replace(" ", "T"), "ns").astype(np.int64)
+        except ValueError:
+            raise InputFormatError(
+                f"{path}: line {i + 1} {s!r} is not a KITTI timestamp (YYYY-MM-DD HH:MM:SS.fffffffff)"
+            ) from None
+    return out
+
+
+def read_oxts_packet(path: Path) -> np.ndarray:
+    """One ``oxts/data/NNNNNNNNNN.txt`` → (30,) float64 (flags kept as floats; some drives write them so)."""
+    parts = path.read_text().split()
+    if len(parts) != 30:
+        raise InputFormatError(f"{path}: expected 30 OXTS fields, found {len(parts)}; the file is truncated or not OXTS")
+    try:
+        return np.array([float(p) for p in parts])
+    except ValueError:
+        raise InputFormatError(f"{path}: a field is not a number; the file is not a valid OXTS packet") from None
+
+
+def read_calib_file(path: Path) -> dict[str, np.ndarray]:
+    """KITTI ``key: v1 v2 …`` calibration file → {key: float array}; non-numeric lines (calib_time) skipped."""
+    out: dict[str, np.ndarray] = {}
+    for line in path.read_text().splitlines():
+        if ":" not in line:
+            continue
+        key, value = line.split(":", 1)
+        try:
+            out[key.strip()] = np.array([float(v) for v in value.split()])
+        except ValueError:
+            continue
+    return out
+
+
+def read_velodyne_bin(path: Path) -> np.ndarray:
+    """A Velodyne ``.bin`` → (N, 4) float32 x, y, z, reflectance in the Velodyne frame."""
+    size = path.stat().st_size
+    if size % 16:
+        raise InputFormatError(
+            f"{path}: size {size} bytes is not a multiple of 16 (4 float32 per point); the scan is truncated"
+        )
+    return np.fromfile(path, dtype="<f4").reshape(-1, 4)
+
+
+class KittiRawDrive:
+    """A KITTI raw drive folder as a :class:`~topotraj.toolkit.sources.base.Recording`.
+
+    Args:
+        path: the ``<date>_drive_NNNN_sync`` folder (holds ``oxts/``; ``velodyne_points/`` optional).
+        use_calib: move points into the IMU frame with ``calib_imu_to_velo.txt`` when it exists (found
+            next to the drive or in its date folder). Without it the Velodyne is assumed at the IMU
+            position with axes aligned (the reference's behaviour), and the metadata says so.
+        sensor_height_m: height of the Velodyne above the ground; z is shifted so the ground is ≈ 0.
+    """
+
+    def __init__(self, path: Path | str, use_calib: bool = True, sensor_height_m: float = DEFAULT_SENSOR_HEIGHT_M):
+        self.path = Path(path)
+        self.oxts_dir = self.path / "oxts"
+        if not (self.oxts_dir / "data").is_dir():
+            raise SourceError(
+                f"{self.path}: no oxts/data folder; pass a KITTI raw drive folder like 2011_09_30/2011_09_30_drive_0034_sync"
+            )
+        self.velo_dir = self.path / "velodyne_points"
+        self.sensor_height_m = float(sensor_height_m)
+        self._calib_path = self._find_calib("calib_imu_to_velo.txt") if use_calib else None
+        self.info = SourceInfo(name=self.path.name, kind="kitti-raw")
+        self._track: PoseTrack | None = None
+        self._velo_files: list[Path] | None = None
+
+    # -- discovery ----------------------------------------------------------------------------
+    def _find_calib(self, name: str) -> Path | None:
+        for folder in (self.path, self.path.parent):
+            if (folder / name).is_file():
+                return folder / name
+        return None
+
+    @property
+    def has_lidar(self) -> bool:
+        return (self.velo_dir / "data").is_dir() and any((self.velo_dir / "data").glob("*.bin"))
+
+    # -- poses ----------------------------------------------------------------------------------
+    def pose_track(self) -> PoseTrack:
+        """All OXTS frames with a timestamp and a fix, in UTM; yaw is the INS heading in grid terms."""
+        if self._track is None:
+            self._track = self._read_track()
+        return self._track
+
+    def _read_track(self) -> PoseTrack:
+        files = sorted((self.oxts_dir / "data").glob("*.txt"))
+        if not files:
+            raise SourceError(f"{self.oxts_dir / 'data'}: no OXTS packets (*.txt); the drive has no poses")
+        ts_path = self.oxts_dir / "timestamps.txt"
+        if not ts_path.is_file():
+            raise SourceError(f"{ts_path}: missing; KITTI raw OXTS needs its timestamps.txt")
+        stamps = parse_kitti_timestamps(ts_path)
+        index = np.array([int(f.stem) for f in files], dtype=np.int64)
+        packets = np.stack([read_oxts_packet(f) for f in files])
+        has_stamp = index < len(stamps)
+        t_ns = np.where(has_stamp, stamps[np.minimum(index, len(stamps) - 1)], -1)
+        ok = t_ns >= 0
+        dropped_no_stamp = int((~ok).sum())
+        # Time must increase; KITTI occasionally repeats a stamp. Keep the first of each.
+        order = np.argsort(t_ns[ok], kind="stable")
+        idx_ok = np.flatnonzero(ok)[order]
+        t_sorted = t_ns[idx_ok]
+        keep = np.concatenate([[True], np.diff(t_sorted) > 0]) if len(t_sorted) else np.zeros(0, bool)
+        dropped_dup = int((~keep).sum())
+        sel = idx_ok[keep]
+        if len(sel) == 0:
+            raise SourceError(f"{ts_path}: no OXTS frame has a timestamp; the drive has no usable poses")
+        p = packets[sel]
+        lat, lon = p[:, 0], p[:, 1]
+        crs = utm_crs_for(lat, lon)
+        xy = wgs84_to_utm(lat, lon, crs)
+        # INS yaw is measured from true east; UTM grid east differs by the meridian convergence.
+        gamma = meridian_convergence(lat, lon, crs)
+        yaw = p[:, 5] + gamma
+        self.info.files.append({"path": str(ts_path.relative_to(self.path)), "sha256": sha256_file(ts_path)})
+        self.info.notes.update(
+            heading="ins",
+            yaw_frame="utm-grid (INS yaw + meridian convergence)",
+            meridian_convergence_rad=float(np.mean(gamma)),
+            oxts_frames=len(files),
+            dropped_without_timestamp=dropped_no_stamp,
+            dropped_duplicate_timestamp=dropped_dup,
+            timestamps="local time read as UTC, ns",
+        )
+        return PoseTrack(
+            t_ns=t_ns[sel],
+            xy=xy,
+            yaw_rad=yaw,
+            crs=crs,
+            heading_source="ins",
+            latlon=np.column_stack([lat, lon]),
+            alt_m=p[:, 2],
+            frame_index=index[sel],
+            source=self.path.name,
+            meta={"oxts": p},
+        )
+
+    # -- LiDAR ------------------------------------------------------------------------------------
+    def velodyne_files(self) -> list[Path]:
+        if self._velo_files is None:
+            d = self.velo_dir / "data"
+            self._velo_files = sorted(d.glob("*.bin")) if d.is_dir() else []
+        return self._velo_files
+
+    def scan_times_ns(self) -> np.ndarray:
+        """Scan stamps: ``velodyne_points/timestamps.txt`` when present, else the OXTS stamp of the same frame."""
+        files = self.velodyne_files()
+        index = np.array([int(f.stem) for f in files], dtype=np.int64)
+        ts_path = self.velo_dir / "timestamps.txt"
+        if ts_path.is_file():
+            stamps = parse_kitti_timestamps(ts_path)
+            self.info.notes["scan_time"] = "velodyne_points/timestamps.txt"
+        else:
+            stamps = parse_kitti_timestamps(self.oxts_dir / "timestamps.txt")
+            self.info.notes["scan_time"] = "oxts/timestamps.txt (no velodyne timestamps.txt; frames are synced)"
+        out = np.full(len(index), -1, dtype=np.int64)
+        inside = index < len(stamps)
+        out[inside] = stamps[index[inside]]
+        return out
+
+    def velo_to_ego(self) -> tuple[np.ndarray, np.ndarray]:
+        """(R (3,3), t (3,)) mapping Velodyne points to the ego frame: p_ego = R p_velo + t.
+
+        With calibration: p_imu = R_iv^T (p_velo − T_iv), then the IMU's forward-left-up axes become
+        ego right-forward-up and z is shifted so the ground (``sensor_height_m`` below the Velodyne)
+        is at 0. Without calibration the Velodyne is taken to sit at the ego origin (reference).
+        """
+        if self._calib_path is not None:
+            c = read_calib_file(self._calib_path)
+            if "R" not in c or "T" not in c or c["R"].size != 9 or c["T"].size != 3:
+                raise InputFormatError(f"{self._calib_path}: needs R (9 numbers) and T (3 numbers)")
+            r_iv, t_iv = c["R"].reshape(3, 3), c["T"]
+            r_vi = r_iv.T
+            rot = VELO_TO_EGO @ r_vi
+            t = VELO_TO_EGO @ (-r_vi @ t_iv)
+            velo_origin_z = t[2]
+            t = t + np.array([0.0, 0.0, self.sensor_height_m - velo_origin_z])
+            self.info.notes["extrinsics"] = f"{self._calib_path.name} (IMU frame, ground at z=0)"
+        else:
+            rot, t = VELO_TO_EGO.copy(), np.array([0.0, 0.0, self.sensor_height_m])
+            self.info.notes["extrinsics"] = "default: Velodyne at the ego origin, axes aligned (no calib_imu_to_velo.txt)"
+        self.info.notes["sensor_height_m"] = self.sensor_height_m
+        return rot, t
+
+    def read_scans(self, indices: np.ndarray) -> Iterator[Scan]:
+        files = self.velodyne_files()
+        times = self.scan_times_ns()
+        rot, t = self.velo_to_ego()
+        rot32, t32 = rot.astype(np.float32), t.astype(np.float32)
+        for i in np.asarray(indices, dtype=np.int64):
+            pts = read_velodyne_bin(files[i])
+            out = np.empty_like(pts)
+            out[:, :3] = pts[:, :3] @ rot32.T + t32
+            out[:, 3] = pts[:, 3]
+            yield Scan(t_ns=int(times[i]), points=out, index=int(i))
+
+
+def looks_like_kitti_drive(path: Path) -> bool:
+    return path.is_dir() and (path / "oxts" / "data").is_dir()
