@@ -1,4 +1,5 @@
-"""Maps the three code folders to ``topotraj.toolkit``, ``topotraj.models`` and ``topotraj.cli``.
+"""Maps the three code folders to ``topotraj.toolkit``, ``topotraj.models`` and ``topotraj.cli``
+(and the JSON Schemas to ``topotraj.schemas``).
 
 Everything else lives in pyproject.toml; this file only exists because the sub-package list
 under a ``package-dir`` mapping is easiest to derive with ``find_packages``, and because the
@@ -7,7 +8,7 @@ BEV kernel is a C extension.
 
 from setuptools import Extension, find_packages, setup
 
-FOLDERS = ("toolkit", "models", "cli")
+FOLDERS = ("toolkit", "models", "cli", "schemas")
 
 packages = []
 package_dir = {}
@@ -20,7 +21,7 @@ for folder in FOLDERS:
 setup(
     packages=packages,
     package_dir=package_dir,
-    package_data={"topotraj.toolkit": ["schemas/*.json"]},
+    package_data={"topotraj.schemas": ["*.json"]},
     # The BEV rasteriser's C kernel (plain C API, no numpy headers, so no build-time deps). It is
     # optional: without a compiler the install still succeeds and bev falls back to numpy (~5x
     # slower); tests/test_bev.py::test_compiled_kernel_is_active then reports the missing build.
