@@ -8,18 +8,21 @@ from typing import Callable, TypeVar
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from topotraj.toolkit.errors import TopotrajError
 
-console = Console()
-err_console = Console(stderr=True)
+# Tables stay readable when output goes to a file or a CI log (rich would fall back to 80 columns).
+_WIDTH = None if sys.stdout.isatty() else 140
+console = Console(width=_WIDTH)
+err_console = Console(stderr=True, width=_WIDTH)
 
 F = TypeVar("F", bound=Callable)
 
 
 def fail(message: str, code: int = 1) -> None:
     """Print ``message`` as one line on stderr and exit with ``code``."""
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 

@@ -13,6 +13,19 @@ app = typer.Typer(
 )
 
 # Commands are registered explicitly so the imports show what the CLI depends on.
+from topotraj.cli.build_map import build_map_command  # noqa: E402
+
+from topotraj.cli.demo import demo_command  # noqa: E402
+from topotraj.cli.evaluate import eval_command  # noqa: E402
+from topotraj.cli.ingest import ingest_command, label_command  # noqa: E402
+from topotraj.cli.inspect_cmd import inspect_command  # noqa: E402
+
+app.command("build-map")(build_map_command)
+app.command("ingest")(ingest_command)
+app.command("label")(label_command)
+app.command("eval")(eval_command)
+app.command("inspect")(inspect_command)
+app.command("demo")(demo_command)
 
 
 def main() -> None:

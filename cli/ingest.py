@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from topotraj.toolkit.errors import TopotrajError
@@ -47,7 +48,7 @@ def ingest_command(
                 results.append(ingest_recording(src, out, topomap, options, progress))
         except TopotrajError as e:
             failures.append((src, str(e)))
-            err_console.print(f"[bold red]failed:[/] {e}", highlight=False, soft_wrap=True)
+            err_console.print(f"[bold red]failed:[/] {escape(str(e))}", highlight=False, soft_wrap=True)
     table = Table(title=f"ingest → {out}")
     for col in ("recording", "store", "frames", "keyframes", "samples", "route dist. median (m)", "note"):
         table.add_column(col)

@@ -186,6 +186,8 @@ class KittiRawDrive:
     def scan_times_ns(self) -> np.ndarray:
         """Scan stamps: ``velodyne_points/timestamps.txt`` when present, else the OXTS stamp of the same frame."""
         files = self.velodyne_files()
+        if not files:
+            return np.zeros(0, dtype=np.int64)
         index = np.array([int(f.stem) for f in files], dtype=np.int64)
         ts_path = self.velo_dir / "timestamps.txt"
         if ts_path.is_file():
@@ -238,3 +240,57 @@ class KittiRawDrive:
 
 def looks_like_kitti_drive(path: Path) -> bool:
     return path.is_dir() and (path / "oxts" / "data").is_dir()
+
+
+# -- writing ------------------------------------------------------------------------------------
+def format_kitti_timestamp(t_ns: int) -> str:
+    """ns (local time read as UTC) → ``YYYY-MM-DD HH:MM:SS.fffffffff``."""
+    s = str(np.datetime64(int(t_ns), "ns"))  # 'YYYY-MM-DDTHH:MM:SS.fffffffff'
+    date, _, clock = s.partition("T")
+    whole, _, frac = clock.partition(".")
+    return f"{date} {whole}.{(frac + '000000000')[:9]}"
+
+
+def oxts_packets(track: PoseTrack) -> np.ndarray:
+    """(N, 30) OXTS packets consistent with a pose track: position, INS yaw (true east), velocities
+    and accelerations by finite differences, roll = pitch = 0, a good RTK fix (navstat 4)."""
+    if track.latlon is None:
+        raise ValueError("the track needs latlon to write OXTS packets")
+    n = len(track)
+    t = (track.t_ns - track.t_ns[0]) / 1e9
+    gamma = meridian_convergence(track.latlon[:, 0], track.latlon[:, 1], track.crs)
+    yaw_true = track.yaw_rad - gamma
+    grad = (lambda v: np.gradient(v, t, axis=0)) if n > 1 else (lambda v: np.zeros_like(v))
+    v_grid = grad(track.xy)  # grid east/north velocity
+    c, s = np.cos(-gamma), np.sin(-gamma)  # grid → true
+    ve = c * v_grid[:, 0] - s * v_grid[:, 1]
+    vn = s * v_grid[:, 0] + c * v_grid[:, 1]
+    vf = ve * np.cos(yaw_true) + vn * np.sin(yaw_true)
+    vl = -ve * np.sin(yaw_true) + vn * np.cos(yaw_true)
+    wu = grad(np.unwrap(track.yaw_rad))
+    af = grad(vf)
+    al = vf * wu  # centripetal
+    out = np.zeros((n, 30))
+    out[:, 0:3] = np.column_stack([track.latlon, track.alt_m if track.alt_m is not None else np.zeros(n)])
+    out[:, 5] = yaw_true
+    out[:, 6:11] = np.column_stack([vn, ve, vf, vl, np.zeros(n)])
+    out[:, 11:14] = np.column_stack([af * np.cos(0), al, np.full(n, 9.81)])  # ax, ay, az ≈ af, al, g (flat)
+    out[:, 14:17] = np.column_stack([af, al, np.full(n, 9.81)])
+    out[:, 19] = wu  # wz
+    out[:, 22] = wu  # wu
+    out[:, 23:30] = [0.02, 0.02, 4, 10, 5, 5, 6]  # pos/vel accuracy, navstat, numsats, pos/vel/ori mode
+    return out
+
+
+def write_oxts(drive_dir: Path | str, track: PoseTrack) -> Path:
+    """Write ``oxts/{data/NNNNNNNNNN.txt, timestamps.txt, dataformat.txt}`` for ``track`` (KITTI raw layout)."""
+    drive_dir = Path(drive_dir)
+    data = drive_dir / "oxts" / "data"
+    data.mkdir(parents=True, exist_ok=True)
+    packets = oxts_packets(track)
+    for i, p in enumerate(packets):
+        fields = [f"{v:.14f}" if j < 23 else str(int(v)) if j >= 25 else f"{v:.14f}" for j, v in enumerate(p)]
+        (data / f"{i:010d}.txt").write_text(" ".join(fields) + "\n")
+    (drive_dir / "oxts" / "timestamps.txt").write_text("".join(format_kitti_timestamp(t) + "\n" for t in track.t_ns))
+    (drive_dir / "oxts" / "dataformat.txt").write_text("".join(f"{f}:\n" for f in OXTS_FIELDS))
+    return drive_dir

@@ -1,0 +1,115 @@
+"""``topotraj inspect PATH``: what a store, a map or a recording holds, and whether it is valid."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from topotraj.schemas import errors as schema_errors
+from topotraj.toolkit.errors import StoreError
+from topotraj.toolkit.shards.store import ShardStore, find_stores
+from topotraj.toolkit.sources import open_recording
+
+from ._common import console, fail, user_errors
+
+
+def _span(t_ns: np.ndarray) -> str:
+    if len(t_ns) == 0:
+        return "empty"
+    start = str(np.datetime64(int(t_ns[0]), "ns"))[:23]
+    return f"{start} + {(t_ns[-1] - t_ns[0]) / 1e9:.1f} s"
+
+
+def inspect_store(path: Path) -> bool:
+    store = ShardStore(path)
+    a = store.attrs
+    problems = schema_errors("shard", a)
+    t = Table(title=f"store {store.path}", show_header=False)
+    t.add_column("field", style="bold")
+    t.add_column("value")
+    stats = a.get("stats", {})
+    t.add_row("schema", f"{a['schema']['name']} v{a['schema']['version']} — " + ("valid" if not problems else "[red]INVALID[/]"))
+    t.add_row("source", escape(f"{a['source']['kind']}: {a['source']['path']}"))
+    t.add_row("time span", _span(store.read("track/t_ns")))
+    t.add_row("frames / keyframes / samples", f"{stats.get('frames')} / {stats.get('keyframes')} / {len(store) if a.get('labelled') else 'not labelled'}")
+    t.add_row("crs, heading", f"{a['crs']}, {a['heading_source']}")
+    g = a["grid"]
+    t.add_row("grid", f"x [{g['x_min_m']}, {g['x_max_m']}] y [{g['y_min_m']}, {g['y_max_m']}] z [{g['z_min_m']}, {g['z_max_m']}] m, cell {g['cell_m']} m")
+    if a.get("map"):
+        m = a["map"]
+        t.add_row("map", escape(f"{m['path']} ({m['vertices']} vertices, {m['crs']}, sha256 {m['sha256'][:12]}…)"))
+        if "route_distance_median_m" in stats:
+            t.add_row("route match", f"median {stats['route_distance_median_m']:.2f} m, max {stats['route_distance_max_m']:.2f} m, {stats.get('route_far_matches', 0)} > 5 m")
+    t.add_row("LiDAR BEV", "yes" if store.has_bev else "no")
+    t.add_row("notes", escape(json.dumps(a["source"].get("notes", {}))))
+    t.add_row("tool version", a.get("tool_version", "?"))
+    console.print(t)
+    arrays = Table(title="arrays")
+    for col in ("name", "shape", "dtype", "chunks", "shards"):
+        arrays.add_column(col)
+    for name in store.names():
+        arr = store.array(name)
+        arrays.add_row(name, str(arr.shape), str(arr.dtype), str(arr.chunks), str(arr.shards))
+    console.print(arrays)
+    for p in problems:
+        console.print(f"[red]schema:[/] {escape(p)}")
+    return not problems
+
+
+def inspect_map(path: Path) -> bool:
+    from topotraj.toolkit.maps.io import read_map
+
+    doc = json.loads(path.read_text())
+    problems = schema_errors("map", doc)
+    m = read_map(path)
+    lat0, lon0, lat1, lon1 = m.bbox_latlon()
+    console.print(
+        f"map {escape(str(path))}: {len(m)} vertices over {m.length_m / 1000:.3f} km, {m.crs}, spacing ≤ {m.spacing_m} m; "
+        f"lat {lat0:.6f}…{lat1:.6f}, lon {lon0:.6f}…{lon1:.6f}; from "
+        + escape(", ".join(f"{s['path']} ({s['format']})" for s in m.sources))
+        + (" — valid" if not problems else " — [red]INVALID[/]")
+    )
+    for p in problems:
+        console.print(f"[red]schema:[/] {escape(p)}")
+    return not problems
+
+
+def inspect_recording(path: Path) -> bool:
+    rec = open_recording(path)
+    if hasattr(rec, "summary"):
+        console.print(rec.summary())
+        return True
+    track = rec.pose_track()
+    scans = rec.scan_times_ns()
+    console.print(
+        f"recording {escape(str(path))} ({rec.info.kind}): {len(track)} poses, {_span(track.t_ns)}, {track.crs}, "
+        f"heading from {track.heading_source}; {len(scans)} LiDAR scans"
+    )
+    console.print(escape(json.dumps(rec.info.notes)))
+    return True
+
+
+@user_errors
+def inspect_command(path: Path = typer.Argument(..., help="A shard store (or a folder of them), a map file or a recording.")) -> None:
+    """Summarise a store, a map or a recording and validate it against its schema."""
+    if not path.exists():
+        fail(f"{path} does not exist")
+    ok = True
+    if path.suffix in (".geojson", ".json") and path.is_file():
+        ok = inspect_map(path)
+    elif (path / "zarr.json").is_file() or (path.is_dir() and any(path.glob("*.zarr"))):
+        for p in find_stores(path):
+            try:
+                ok &= inspect_store(p)
+            except StoreError as e:
+                console.print(f"[red]{escape(str(e))}[/]")
+                ok = False
+    else:
+        ok = inspect_recording(path)
+    if not ok:
+        raise typer.Exit(1)

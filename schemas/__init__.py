@@ -1,0 +1,29 @@
+"""JSON Schemas of every file format topotraj writes (map, shard store, eval report, train config).
+
+The ``*.json`` files beside this module are the documented contract; :func:`validate` checks a
+document against one of them with the ``jsonschema`` package (draft 2020-12).
+"""
+
+from __future__ import annotations
+
+import json
+from functools import lru_cache
+from importlib import resources
+
+
+@lru_cache(maxsize=None)
+def load(name: str) -> dict:
+    """The schema called ``name`` ("map", "shard", "eval-report", …) as a dict."""
+    return json.loads(resources.files(__name__).joinpath(f"{name}.schema.json").read_text())
+
+
+def errors(name: str, document: object) -> list[str]:
+    """Every way ``document`` breaks schema ``name``, one readable line each (empty: valid)."""
+    import jsonschema
+
+    validator = jsonschema.Draft202012Validator(load(name))
+    out = []
+    for e in sorted(validator.iter_errors(document), key=lambda e: list(e.path)):
+        where = "/".join(str(p) for p in e.path) or "(top level)"
+        out.append(f"{where}: {e.message}")
+    return out

@@ -1,0 +1,93 @@
+"""The real CLI, run as a user would: build-map → ingest → eval on the shared KITTI tracks, and demo."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from conftest import shared_path
+from topotraj.schemas import errors as schema_errors
+
+PAPER_SAMPLES = {"08": 1687, "09": 652, "10": 349}
+DRIVES = {"08": "2011_09_30/2011_09_30_drive_0028_sync", "09": "2011_09_30/2011_09_30_drive_0033_sync",
+          "10": "2011_09_30/2011_09_30_drive_0034_sync"}
+
+
+def topotraj(*args, cwd=None, check=True):
+    proc = subprocess.run([sys.executable, "-m", "topotraj.cli.app", *map(str, args)], cwd=cwd, capture_output=True, text=True)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"topotraj {' '.join(map(str, args))} failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+@pytest.mark.parametrize("seq", sorted(PAPER_SAMPLES))
+def test_kitti_acceptance(seq, tmp_path):
+    hmi = shared_path("kitti-topometric", f"kitti_{seq}_hmi.csv")
+    drive = shared_path("kitti-oxts", DRIVES[seq])
+    topotraj("build-map", hmi, "-o", tmp_path / "m.geojson")
+    topotraj("ingest", drive, "--map", tmp_path / "m.geojson", "-o", tmp_path / "s")
+    out = topotraj("eval", "--model", "const-vel", "--data", tmp_path / "s", "--perturb", "0,1,2,3",
+                   "--report", tmp_path / "r.json").stdout
+    assert "FDE" in out and "±3 ×3" in out
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert schema_errors("eval-report", report) == []
+    assert report["metric_variant"] == "paper"
+    # within a few percent of the paper's sample counts (we keep ~2 % more; see docs/reproducing.md)
+    assert abs(report["samples"] - PAPER_SAMPLES[seq]) <= 0.02 * PAPER_SAMPLES[seq]
+    assert [p["offset_m"] for p in report["perturbation"]] == [0, 1, 2, 3]
+    assert [p["repeats"] for p in report["perturbation"]] == [1, 3, 3, 3]
+    m = report["metrics"]
+    assert 0.5 < m["FDE"] < 6 and 0 < m["HitRate_1"] < 1 and m["minADE_1"] < m["FDE"] + 1
+    rows = (tmp_path / "r.csv").read_text().splitlines()
+    assert len(rows) == 1 + report["samples"] * 10  # 1 + 3 + 3 + 3 evaluations per sample
+    # the route follower reacts to the perturbation; constant velocity does not
+    topotraj("eval", "--model", "route", "--data", tmp_path / "s", "--perturb", "0,3", "--report", tmp_path / "route.json")
+    route = json.loads((tmp_path / "route.json").read_text())["perturbation"]
+    assert route[0]["mean"]["FDE"] != route[1]["mean"]["FDE"]
+    const = report["perturbation"]
+    assert const[0]["mean"]["FDE"] == pytest.approx(const[3]["mean"]["FDE"])
+
+
+def test_ingest_reference_csv_and_inspect(tmp_path):
+    csv = shared_path("kitti-topometric", "kitti_10.csv")
+    hmi = shared_path("kitti-topometric", "kitti_10_hmi.csv")
+    topotraj("ingest", csv, "--map", hmi, "-o", tmp_path / "s")
+    out = topotraj("inspect", tmp_path / "s").stdout
+    assert "valid" in out and "track" in out and "366" in out
+
+
+def test_demo_runs_end_to_end(tmp_path):
+    out = topotraj("demo", "--out", tmp_path / "demo", "--length-m", "500").stdout
+    for model in ("const-vel", "route"):
+        rep = json.loads((tmp_path / "demo" / f"report-{model}.json").read_text())
+        assert schema_errors("eval-report", rep) == [] and rep["samples"] > 100
+    png = (tmp_path / "demo" / "samples.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    assert "eval route" in out
+
+
+def test_bad_input_is_one_line_without_traceback(tmp_path):
+    bad = tmp_path / "clicks.csv"
+    bad.write_text("lat,lon\n48.97,8.47\n")
+    p = topotraj("build-map", bad, "-o", tmp_path / "m.geojson", check=False)
+    assert p.returncode != 0 and "Traceback" not in p.stderr and "clicks.csv" in p.stderr
+    p = topotraj("ingest", tmp_path, "-o", tmp_path / "s", check=False)
+    assert p.returncode != 0 and "Traceback" not in p.stderr
+    assert "not a recording topotraj knows" in p.stderr
+    p = topotraj("eval", "--model", "const-vel", "--data", tmp_path / "nothing", check=False)
+    assert p.returncode != 0 and "Traceback" not in p.stderr and "nothing" in p.stderr
+
+
+def test_a_failing_recording_does_not_stop_the_others(tmp_path):
+    from topotraj.toolkit.synth.plain_drive import write_plain_drive
+
+    drive, clicks = write_plain_drive(tmp_path / "rec", seed=1, length_m=400)
+    broken = tmp_path / "rec" / "2011_09_30" / "2011_09_30_drive_9001_sync"
+    (broken / "oxts" / "data").mkdir(parents=True)
+    (broken / "oxts" / "data" / "0000000000.txt").write_text("1 2 3\n")
+    (broken / "oxts" / "timestamps.txt").write_text("2011-09-30 12:00:00.000000000\n")
+    p = topotraj("ingest", broken, drive, "--map", clicks, "-o", tmp_path / "s", check=False)
+    assert p.returncode == 1
+    assert "0000000000.txt: expected 30 OXTS fields" in p.stderr and "1 of 2 recording(s) failed" in p.stderr
+    assert (tmp_path / "s" / f"{drive.name}.zarr" / "zarr.json").is_file()
