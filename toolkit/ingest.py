@@ -19,8 +19,9 @@ from .labels.keyframes import select_keyframes
 from .labels.samples import LabelParams, build_labels
 from .maps.topomap import TopoMap
 from .shards import layout
-from .shards.store import begin_store, finish_store, is_complete, store_path, write_arrays
+from .shards.store import begin_store, create_array, finish_store, is_complete, store_path, write_arrays
 from .sources import open_recording
+from .sources.sync import DEFAULT_MAX_GAP_NS, poses_at
 from .track import PoseTrack
 from .version import TOOL_VERSION
 
@@ -36,6 +37,7 @@ class IngestOptions:
     grid: BevGrid = PAPER_GRID
     labels: LabelParams = field(default_factory=LabelParams)
     overwrite: bool = False
+    lidar: bool = True  # rasterise the LiDAR into ``bev`` when the recording has one
     source_options: dict = field(default_factory=dict)
 
 
@@ -102,6 +104,72 @@ def specs_for(options: IngestOptions) -> dict[str, layout.ArraySpec]:
     return {s.name: s for s in layout.array_specs(options.grid, p.num_future, p.num_past, p.route.points, p.target_scale)}
 
 
+def scan_aligned_track(rec, max_gap_ns: int = DEFAULT_MAX_GAP_NS) -> tuple[PoseTrack, np.ndarray]:
+    """One pose per usable LiDAR scan and the scans' indices: the recording's own pairing when it has
+    one (KITTI synced drives pair by frame number), else poses interpolated to each scan stamp."""
+    pair = getattr(rec, "scan_pose_track", None)
+    if pair is not None:
+        return pair()
+    track, idx = poses_at(rec.pose_track(), rec.scan_times_ns(), max_gap_ns)
+    rec.info.notes["scans_without_pose"] = int(len(rec.scan_times_ns()) - len(idx))
+    rec.info.notes["scan_pose"] = f"poses interpolated to each scan stamp (gap ≤ {max_gap_ns / 1e9:g} s)"
+    return track, idx
+
+
+def _resume_key(source_path: Path, options: IngestOptions, topomap: TopoMap | None) -> str:
+    """What a partial store must have been started with to be resumed."""
+    import hashlib
+    import json
+
+    blob = json.dumps(
+        {"source": str(source_path.resolve()), "grid": options.grid.to_dict(), "labels": options.labels.to_dict(),
+         "map": None if topomap is None else topomap.meta.get("sha256"), "src": options.source_options,
+         "lidar": options.lidar, "tool": TOOL_VERSION},
+        sort_keys=True, default=str,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _open_resumable(final: Path, key: str):
+    """(group, BEV rows already written) of a partial store started with the same ``key``, or None."""
+    import zarr
+
+    from .shards.store import partial_path
+
+    part = partial_path(final)
+    if not (part / "zarr.json").is_file():
+        return None
+    try:
+        g = zarr.open_group(str(part), mode="r+")
+    except Exception:
+        return None
+    resume = dict(g.attrs).get("resume", {})
+    if resume.get("key") != key:
+        return None
+    return g, int(resume.get("bev_done", 0))
+
+
+def write_bev(group, rec, scan_index: np.ndarray, start: int, options: IngestOptions, progress: Progress | None) -> None:
+    """Rasterise the scans of every keyframe from row ``start`` on, one shard (64 rows) at a time,
+    recording progress after each shard so a killed ingest resumes where it stopped."""
+    from .bev import quantize, rasterize
+
+    arr = group["bev"]
+    total = len(scan_index)
+    step = layout.SAMPLES_PER_SHARD
+    start = (start // step) * step
+    intensity_max = float(options.source_options.get("intensity_max", 1.0))
+    for a in range(start, total, step):
+        b = min(a + step, total)
+        block = np.empty((b - a, 3, *options.grid.shape), np.uint8)
+        for j, scan in enumerate(rec.read_scans(scan_index[a:b])):
+            block[j] = quantize(rasterize(scan.points, options.grid, intensity_max))
+        arr[a:b] = block
+        group.attrs["resume"] = {**dict(group.attrs).get("resume", {}), "bev_done": b}
+        if progress is not None:
+            progress("bev", b, total)
+
+
 def ingest_recording(
     source_path: Path | str,
     out_dir: Path | str,
@@ -110,40 +178,65 @@ def ingest_recording(
     progress: Progress | None = None,
     name: str | None = None,
 ) -> IngestResult:
-    """Read one recording, label it against ``topomap`` (when given) and write its store.
+    """Read one recording, rasterise its LiDAR (when it has one), label it against ``topomap`` (when
+    given) and write its store.
 
-    A complete store of the same name is skipped unless ``options.overwrite``; the store is written
-    under a temporary name and renamed when complete.
+    A complete store of the same name is skipped unless ``options.overwrite``. The store is built
+    under a temporary name; a killed run leaves that partial store behind and the next run with the
+    same inputs resumes its BEV where it stopped, then renames it into place.
     """
     options = options or IngestOptions()
     source_path = Path(source_path)
-    rec = open_recording(source_path, **options.source_options)
+    rec = open_recording(source_path, **{k: v for k, v in options.source_options.items() if k != "intensity_max"})
     name = name or rec.info.name
     final = store_path(out_dir, name)
     if is_complete(final) and not options.overwrite:
         return IngestResult(str(source_path), final, int(_count(final)), True, {})
-    track = rec.pose_track()
+    lidar = options.lidar and rec.has_lidar
+    if lidar:
+        track, scans = scan_aligned_track(rec)
+    else:
+        track, scans = rec.pose_track(), None
     if len(track) < 2:
-        raise StoreError(f"{source_path}: only {len(track)} usable pose(s); nothing to ingest")
+        what = "scans with a pose" if lidar else "usable poses"
+        raise StoreError(f"{source_path}: only {len(track)} {what}; nothing to ingest")
     keyframes = select_keyframes(track.xy, options.labels.keyframe_spacing_m)
-    arrays = track_arrays(track, keyframes)
     stats: dict = {"frames": len(track), "keyframes": int(len(keyframes))}
+    arrays = track_arrays(track, keyframes)
+    if lidar:
+        scan_t = rec.scan_times_ns()
+        arrays["keyframes/scan_index"] = scans[keyframes]
+        arrays["keyframes/scan_dt_ns"] = scan_t[scans[keyframes]] - track.t_ns[keyframes]
     if topomap is not None:
         route_xy = map_in_crs(topomap, track.crs)
         check_map_near(track.xy, route_xy, str(source_path), topomap.meta.get("path", "the map"))
         labels = build_labels(track, route_xy, options.labels)
         stats.update(labels.stats)
         total = len(labels)
+        done = [0]
 
-        def tick(k: int, _done=[0]) -> None:
-            _done[0] += k
+        def tick(k: int) -> None:
+            done[0] += k
             if progress is not None:
-                progress("labels", _done[0], total)
+                progress("labels", done[0], total)
 
         arrays.update(label_arrays(labels, options.grid, options.labels, tick))
-    group = begin_store(final, overwrite=True)
-    write_arrays(group, specs_for(options), arrays)
+    key = _resume_key(source_path, options, topomap)
+    resumed = _open_resumable(final, key) if lidar else None
+    if resumed is not None:
+        group, bev_done = resumed
+        stats["resumed_at_keyframe"] = bev_done
+    else:
+        group, bev_done = begin_store(final, overwrite=True), 0
+        specs = specs_for(options)
+        write_arrays(group, specs, arrays)
+        if lidar:
+            create_array(group, specs["bev"], len(keyframes))
+        group.attrs["resume"] = {"key": key, "bev_done": 0}
+    if lidar:
+        write_bev(group, rec, arrays["keyframes/scan_index"], bev_done, options, progress)
     attrs = _stores_attrs(track, rec.info, options, topomap, stats, source_path)
+    attrs["resume"] = None
     finish_store(group, final, attrs)
     return IngestResult(str(source_path), final, int(stats.get("samples", 0)), False, stats)
 

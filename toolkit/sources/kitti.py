@@ -201,6 +201,20 @@ class KittiRawDrive:
         out[inside] = stamps[index[inside]]
         return out
 
+    def scan_pose_track(self) -> tuple[PoseTrack, np.ndarray]:
+        """(pose track with one pose per scan, scan indices). A ``_sync`` drive's scan i belongs to
+        OXTS frame i (file numbers match), as in the reference; scans without that OXTS frame are left out."""
+        track = self.pose_track()
+        files = self.velodyne_files()
+        scan_frame = np.array([int(f.stem) for f in files], dtype=np.int64)
+        pos = {int(f): i for i, f in enumerate(track.frame_index)}
+        pairs = [(s, pos[int(f)]) for s, f in enumerate(scan_frame) if int(f) in pos]
+        self.info.notes["scans_without_pose"] = len(files) - len(pairs)
+        self.info.notes["scan_pose"] = "OXTS frame with the scan's file number (synced drive)"
+        scans = np.array([p[0] for p in pairs], dtype=np.int64)
+        rows = np.array([p[1] for p in pairs], dtype=np.int64)
+        return track.subset(rows), scans
+
     def velo_to_ego(self) -> tuple[np.ndarray, np.ndarray]:
         """(R (3,3), t (3,)) mapping Velodyne points to the ego frame: p_ego = R p_velo + t.
 
