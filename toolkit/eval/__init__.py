@@ -1,0 +1,1 @@
+"""Evaluation: trajectory metrics (``metrics``) and the reports built from them."""
