@@ -1,0 +1,412 @@
+"""Raw message access to MCAP files, ROS1 bags and ROS2 bag folders behind one small interface.
+
+Two implementations:
+- :class:`RosbagsBackend` — ``rosbags.highlevel.AnyReader`` for ROS1 ``.bag`` files (any chunk
+  compression), ROS2 bag folders (sqlite3 or mcap storage) and ROS2-profile ``.mcap`` files;
+- :class:`McapBackend` — the ``mcap`` reader with the mcap-ros1-support / mcap-ros2-support decoders, for
+  ROS1-profile MCAP (which AnyReader does not read) and for MCAP files AnyReader refuses (no summary
+  section, truncated): those are read by streaming through the file, keeping every complete message.
+
+Both yield messages as :class:`RawMessage` (bytes, not decoded) in log-time order where the file has an
+index, so callers can skip what they do not need without paying for deserialisation.
+"""
+
+from __future__ import annotations
+
+import struct
+import warnings
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from ...errors import SourceError
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+ROSBAG1_MAGIC = b"#ROSBAG V2.0\n"
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """A topic in a recording: ROS2-style type name (``sensor_msgs/msg/PointCloud2``) and message count."""
+
+    topic: str
+    msgtype: str
+    count: int
+
+
+class RawMessage(NamedTuple):
+    topic: str
+    log_ns: int
+    data: bytes | memoryview
+    ref: Any  # backend-specific handle used by ``decode`` (connection or schema/channel)
+
+
+def normalize_msgtype(name: str) -> str:
+    """``sensor_msgs/PointCloud2`` (ROS1) → ``sensor_msgs/msg/PointCloud2``; ROS2 names unchanged."""
+    parts = name.split("/")
+    if len(parts) == 2:
+        return f"{parts[0]}/msg/{parts[1]}"
+    return name
+
+
+def header_stamp(data: bytes | memoryview, encoding: str) -> tuple[int, str]:
+    """(stamp_ns, frame_id) of a message whose first field is ``std_msgs/Header``, read from raw bytes.
+
+    ROS1: uint32 seq, uint32 sec, uint32 nsec, uint32 length + frame_id. CDR: 4-byte encapsulation
+    header (byte 1 = 0 big endian, else little endian), int32 sec, uint32 nanosec, uint32 length +
+    NUL-terminated frame_id. Lets scan times be listed without deserialising point data.
+    """
+    mv = memoryview(data)
+    if encoding == "ros1":
+        sec, nsec, n = struct.unpack_from("<III", mv, 4)
+        frame = bytes(mv[16 : 16 + n]).decode("utf-8", "replace")
+    else:
+        order = "<" if mv[1] & 1 else ">"  # CDR_LE = 1, PL_CDR_LE = 3, CDR2_LE = 7…; even = big endian
+        sec, nsec, n = struct.unpack_from(order + "iII", mv, 4)
+        frame = bytes(mv[16 : 16 + max(0, n - 1)]).decode("utf-8", "replace")
+    return int(sec) * 1_000_000_000 + int(nsec), frame
+
+
+def sniff_format(path: Path) -> str:
+    """"rosbag2" (folder), "rosbag1", "mcap" or "db3" from the path and the file's magic bytes."""
+    if path.is_dir():
+        if (path / "metadata.yaml").exists():
+            return "rosbag2"
+        raise SourceError(
+            f"{path} is a folder without metadata.yaml, so it is not a ROS2 bag; pass the bag folder, "
+            "an .mcap file or a ROS1 .bag file"
+        )
+    if path.suffix == ".db3":
+        return "db3"
+    with path.open("rb") as f:
+        head = f.read(16)
+    if head.startswith(MCAP_MAGIC):
+        return "mcap"
+    if head.startswith(ROSBAG1_MAGIC):
+        return "rosbag1"
+    if not head:
+        raise SourceError(f"{path} is empty; re-record or re-export it")
+    raise SourceError(
+        f"{path} is neither an MCAP file nor a ROS1 bag (unrecognised first bytes); pass an .mcap, a ROS1 "
+        ".bag or a ROS2 bag folder"
+    )
+
+
+def _corrupt(path: Path, topics: Iterable[str], n: int, err: BaseException) -> SourceError:
+    what = ", ".join(sorted(topics)) or "all topics"
+    detail = str(err).strip().rstrip(".") or type(err).__name__
+    return SourceError(
+        f"{path}: reading {what} failed after {n} messages ({type(err).__name__}: {detail}); the file is "
+        "corrupt — re-export it, or for a ROS1 bag try `rosbag reindex` / `rosbag fix`"
+    )
+
+
+@dataclass
+class Backend:
+    """What a reader over one recording provides; see the two subclasses."""
+
+    path: Path
+    kind: str = ""
+    encoding: str = "cdr"  # "ros1" or "cdr": how raw message bytes are laid out
+    topics: dict[str, TopicInfo] = field(default_factory=dict)
+    notes: dict = field(default_factory=dict)
+    files: list[Path] = field(default_factory=list)
+    start_ns: int | None = None
+    end_ns: int | None = None
+
+    def reopen(self) -> "Backend":
+        """A fresh reader of the same kind over the same file (no rescans)."""
+        raise NotImplementedError
+
+    def messages(
+        self, topics: Iterable[str], start_ns: int | None = None, stop_ns: int | None = None
+    ) -> Iterator[RawMessage]:
+        raise NotImplementedError
+
+    def decode(self, msg: RawMessage) -> Any:
+        raise NotImplementedError
+
+    def raw_encoding(self, msg: RawMessage) -> str:
+        """"ros1" or "cdr": the byte layout of ``msg.data``."""
+        return self.encoding
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> "Backend":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class RosbagsBackend(Backend):
+    """``rosbags`` AnyReader over a ROS1 bag, a ROS2 bag folder, a ROS2 ``.db3`` or a ROS2-profile MCAP."""
+
+    def __init__(self, path: Path, fmt: str):
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+
+        super().__init__(path=path)
+        self._fmt = fmt
+        self.kind = {"rosbag1": "rosbag1", "mcap": "mcap-ros2", "db3": "rosbag2-sqlite3"}.get(fmt, "rosbag2")
+        self.encoding = "ros1" if fmt == "rosbag1" else "cdr"
+        if fmt == "rosbag2":
+            self.files = sorted(p for p in path.iterdir() if p.suffix in (".db3", ".mcap", ".zstd", ".yaml"))
+            storage = "mcap" if any(p.suffix == ".mcap" for p in self.files) else "sqlite3"
+            self.kind = f"rosbag2-{storage}"
+        else:
+            self.files = [path]
+        # Bags written before ROS2 Iron carry no type definitions; Humble's are the common ones.
+        self._reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+        self._reader.open()
+        self._by_topic: dict[str, list[Any]] = {}
+        for c in self._reader.connections:
+            self._by_topic.setdefault(c.topic, []).append(c)
+        for topic, conns in self._by_topic.items():
+            self.topics[topic] = TopicInfo(
+                topic, normalize_msgtype(conns[0].msgtype), int(sum(max(c.msgcount, 0) for c in conns))
+            )
+        if self._reader.message_count:
+            self.start_ns = int(self._reader.start_time)
+            self.end_ns = int(self._reader.end_time) - 1
+
+    def reopen(self) -> "RosbagsBackend":
+        return RosbagsBackend(self.path, self._fmt)
+
+    def messages(
+        self, topics: Iterable[str], start_ns: int | None = None, stop_ns: int | None = None
+    ) -> Iterator[RawMessage]:
+        topics = list(topics)
+        conns = [c for t in topics for c in self._by_topic.get(t, [])]
+        if not conns:
+            return
+        n = 0
+        it = self._reader.messages(connections=conns, start=start_ns, stop=stop_ns)
+        while True:
+            try:
+                conn, t, raw = next(it)
+            except StopIteration:
+                return
+            except Exception as e:  # rosbags raises ReaderError, OSError (bz2), lz4/zstd errors…
+                raise _corrupt(self.path, topics, n, e) from e
+            n += 1
+            yield RawMessage(conn.topic, int(t), raw, conn)
+
+    def decode(self, msg: RawMessage) -> Any:
+        typ = msg.ref.msgtype
+        if typ not in self._reader.typestore.types:  # e.g. a ROS2 MCAP schema named "tf2_msgs/TFMessage"
+            typ = normalize_msgtype(typ)
+        try:
+            return self._reader.deserialize(msg.data, typ)
+        except Exception as e:
+            raise SourceError(
+                f"{self.path}: a {msg.ref.msgtype} message on {msg.topic} at log time {msg.log_ns} ns could not "
+                f"be decoded ({e}); the message is corrupt or its type definition does not match"
+            ) from e
+
+    def close(self) -> None:
+        try:
+            self._reader.close()
+        except Exception:
+            pass
+
+
+class McapBackend(Backend):
+    """The ``mcap`` reader with ROS1 and ROS2 decoders; streams through files without a usable index."""
+
+    def __init__(self, path: Path, *, allow_truncated: bool = True, catalog: "McapCatalog | None" = None):
+        from mcap.reader import SeekingReader
+
+        super().__init__(path=path, files=[path])
+        self.allow_truncated = allow_truncated
+        self._f = path.open("rb")
+        try:
+            self._reader = SeekingReader(self._f)
+            header = self._reader.get_header()
+        except Exception as e:
+            self._f.close()
+            raise SourceError(f"{path}: the MCAP header cannot be read ({e}); the file is corrupt") from e
+        self.profile = header.profile
+        self.encoding = "ros1" if header.profile == "ros1" else "cdr"
+        self.kind = f"mcap-{header.profile or 'unknown'}"
+        self._decoders: dict[int, Any] = {}
+        self.catalog: McapCatalog | None = None
+        try:
+            self._summary = self._reader.get_summary()
+            self._summary_error = None
+        except Exception as e:  # a truncated file has no readable footer
+            self._summary = None
+            self._summary_error = f"{type(e).__name__}: {e}"
+        self.indexed = self._summary is not None and len(self._summary.chunk_indexes) > 0
+        if self._summary is not None and self._summary.statistics is not None:
+            counts = self._summary.statistics.channel_message_counts
+            stats = self._summary.statistics
+            if stats.message_count:
+                self.start_ns, self.end_ns = int(stats.message_start_time), int(stats.message_end_time)
+            for ch in self._summary.channels.values():
+                sc = self._summary.schemas.get(ch.schema_id)
+                self._add_topic(ch.topic, sc.name if sc else "", counts.get(ch.id, 0))
+        else:
+            self.catalog = catalog or self._scan()
+            for topic, (msgtype, count) in self.catalog.topics.items():
+                self._add_topic(topic, msgtype, count)
+            self.start_ns, self.end_ns = self.catalog.start_ns, self.catalog.end_ns
+            self.notes.update(self.catalog.notes)
+
+    def _add_topic(self, topic: str, msgtype: str, count: int) -> None:
+        old = self.topics.get(topic)
+        total = count + (old.count if old else 0)
+        self.topics[topic] = TopicInfo(topic, normalize_msgtype(msgtype), int(total))
+
+    def _stream(self) -> Iterator[tuple[Any, Any, Any]]:
+        """(schema, channel, message) in file order, stopping cleanly where a truncated file ends."""
+        from mcap.reader import NonSeekingReader
+
+        self._f.seek(0)
+        reader = NonSeekingReader(self._f)
+        it = reader.iter_messages(log_time_order=False)
+        n = 0
+        while True:
+            try:
+                item = next(it)
+            except StopIteration:
+                return
+            except Exception as e:
+                # Whatever is cut short or corrupt, everything before it was complete and is kept.
+                note = (
+                    f"the file ends inside a record after {n} complete messages "
+                    f"({type(e).__name__}: {str(e) or 'end of file'}); the rest of the recording is lost"
+                )
+                if not self.allow_truncated:
+                    raise SourceError(
+                        f"{self.path}: {note}; repair it with `mcap recover`, or allow truncated files"
+                    ) from e
+                if self.notes.get("truncated") != note:
+                    self.notes["truncated"] = note
+                    warnings.warn(f"{self.path}: {note}", stacklevel=3)
+                return
+            n += 1
+            yield item
+
+    def _scan(self) -> "McapCatalog":
+        """One pass over a file without a usable summary: topics, types, counts and the time span."""
+        topics: dict[str, list] = {}
+        t0 = t1 = None
+        for schema, channel, message in self._stream():
+            entry = topics.setdefault(channel.topic, [schema.name if schema else "", 0])
+            entry[1] += 1
+            t0 = message.log_time if t0 is None else min(t0, message.log_time)
+            t1 = message.log_time if t1 is None else max(t1, message.log_time)
+        notes = dict(self.notes)
+        if self._summary_error is not None:
+            notes["index"] = f"no readable summary section ({self._summary_error}); read by streaming"
+        else:
+            notes["index"] = "no summary section (unindexed MCAP); read by streaming"
+        return McapCatalog({k: (v[0], v[1]) for k, v in topics.items()}, t0, t1, notes)
+
+    def reopen(self) -> "McapBackend":
+        return McapBackend(self.path, allow_truncated=self.allow_truncated, catalog=self.catalog)
+
+    def messages(
+        self, topics: Iterable[str], start_ns: int | None = None, stop_ns: int | None = None
+    ) -> Iterator[RawMessage]:
+        topics = set(topics)
+        if not topics:
+            return
+        if self.indexed:
+            it = self._reader.iter_messages(
+                topics=sorted(topics), starting_at=start_ns, ending_before=stop_ns, log_time_order=True
+            )
+        else:
+            it = (
+                m
+                for m in self._stream()
+                if m[1].topic in topics
+                and (start_ns is None or m[2].log_time >= start_ns)
+                and (stop_ns is None or m[2].log_time < stop_ns)
+            )
+        n = 0
+        while True:
+            try:
+                schema, channel, message = next(it)
+            except StopIteration:
+                return
+            except SourceError:
+                raise
+            except Exception as e:
+                raise _corrupt(self.path, topics, n, e) from e
+            n += 1
+            yield RawMessage(channel.topic, int(message.log_time), message.data, (schema, channel))
+
+    def raw_encoding(self, msg: RawMessage) -> str:
+        return "ros1" if msg.ref[1].message_encoding == "ros1" else "cdr"
+
+    def decode(self, msg: RawMessage) -> Any:
+        schema, channel = msg.ref
+        key = channel.id
+        dec = self._decoders.get(key)
+        if dec is None:
+            if channel.message_encoding == "ros1":
+                from mcap_ros1.decoder import DecoderFactory
+            else:
+                from mcap_ros2.decoder import DecoderFactory
+            dec = DecoderFactory().decoder_for(channel.message_encoding, schema)
+            if dec is None:
+                raise SourceError(
+                    f"{self.path}: topic {channel.topic} has message encoding {channel.message_encoding!r} "
+                    f"and schema {getattr(schema, 'encoding', None)!r}, which no ROS decoder reads"
+                )
+            self._decoders[key] = dec
+        try:
+            return dec(bytes(msg.data))
+        except Exception as e:
+            raise SourceError(
+                f"{self.path}: a {schema.name if schema else 'schemaless'} message on {msg.topic} at log time "
+                f"{msg.log_ns} ns could not be decoded ({e}); the message is corrupt"
+            ) from e
+
+    def close(self) -> None:
+        self._f.close()
+
+
+@dataclass
+class McapCatalog:
+    """What a streaming scan of an MCAP without summary found (kept so later opens need not rescan)."""
+
+    topics: dict[str, tuple[str, int]]
+    start_ns: int | None
+    end_ns: int | None
+    notes: dict
+
+
+def open_backend(path: Path, *, allow_truncated: bool = True) -> Backend:
+    """The backend that reads ``path``: rosbags where it can, the mcap reader otherwise."""
+    if not path.exists():
+        raise SourceError(f"{path} does not exist; pass an .mcap file, a ROS1 .bag or a ROS2 bag folder")
+    fmt = sniff_format(path)
+    if fmt == "mcap":
+        with path.open("rb") as f:
+            from mcap.reader import SeekingReader
+
+            try:
+                profile = SeekingReader(f).get_header().profile
+            except Exception as e:
+                raise SourceError(f"{path}: the MCAP header cannot be read ({e}); the file is corrupt") from e
+        if profile == "ros2":
+            try:
+                return RosbagsBackend(path, fmt)
+            except Exception:  # AnyReaderError for a truncated file, an unreadable index, an odd schema: stream it
+                pass
+        return McapBackend(path, allow_truncated=allow_truncated)
+    try:
+        return RosbagsBackend(path, fmt)
+    except SourceError:
+        raise
+    except Exception as e:
+        raise SourceError(
+            f"{path} cannot be opened as a {'ROS1 bag' if fmt == 'rosbag1' else 'ROS2 bag'} "
+            f"({type(e).__name__}: {e}); the file is corrupt or incomplete — re-export it, or for a ROS1 bag "
+            "try `rosbag reindex`"
+        ) from e

@@ -1,0 +1,127 @@
+"""``summarize_recording``: what ``topotraj inspect RECORDING`` shows for an MCAP file or ROS bag.
+
+Topics with types, counts and time spans; the topics ingest would use (LiDAR, pose, IMU, tf); one scan
+decoded (fields, point count, intensity normalisation, extrinsics); the pose track's size, CRS and
+heading source, or why there is none. Everything is plain JSON-able values.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ...errors import TopotrajError
+from .pointcloud2 import POINTFIELD_NAMES, cloud_fields
+from .reader import RosRecording
+
+
+def _span(t0: int | None, t1: int | None) -> dict:
+    if t0 is None or t1 is None:
+        return {"start_ns": None, "end_ns": None, "duration_s": None}
+    return {"start_ns": int(t0), "end_ns": int(t1), "duration_s": round((t1 - t0) / 1e9, 6)}
+
+
+def summarize_recording(path: str | Path, *, decode_scan: bool = True, **options: Any) -> dict:
+    """A JSON-able summary of a recording; ``options`` are :class:`RosRecording` keyword arguments.
+
+    Reads every message's log time once (no decoding) for the per-topic time spans, decodes the pose
+    topics for the track summary and, with ``decode_scan``, the first scan.
+    """
+    rec = RosRecording(path, **options)
+    spans: dict[str, list[int]] = {}
+    with rec._open() as be:
+        for raw in be.messages(list(rec.topics)):
+            s = spans.get(raw.topic)
+            if s is None:
+                spans[raw.topic] = [raw.log_ns, raw.log_ns, 1]
+            else:
+                s[0], s[1], s[2] = min(s[0], raw.log_ns), max(s[1], raw.log_ns), s[2] + 1
+    topics = []
+    for name, info in sorted(rec.topics.items()):
+        t0, t1, seen = spans.get(name, [None, None, 0])
+        topics.append({"topic": name, "type": info.msgtype, "count": int(seen or info.count), **_span(t0, t1)})
+    all_t = [v for s in spans.values() for v in s[:2]]
+    out: dict[str, Any] = {
+        "path": str(rec.path),
+        "format": rec.kind,
+        "message_count": int(sum(s[2] for s in spans.values())),
+        **_span(min(all_t) if all_t else None, max(all_t) if all_t else None),
+        "topics": topics,
+    }
+    pose: dict[str, Any]
+    try:
+        track = rec.pose_track()
+        pose = {
+            "topic": rec.info.notes["pose"]["topic"],
+            "kind": rec.info.notes["pose"]["kind"],
+            "count": len(track),
+            "crs": track.crs,
+            "heading_source": track.heading_source,
+            "vehicle_frame": rec.info.notes["pose"]["vehicle_frame"],
+            **_span(int(track.t_ns[0]), int(track.t_ns[-1])),
+        }
+    except TopotrajError as e:
+        pose = {"topic": None, "error": str(e)}
+    out["uses"] = {
+        "lidar": rec.lidar_topic,
+        "pose": pose.get("topic"),
+        "imu": rec.info.notes.get("pose", {}).get("imu_topic"),  # only when its orientation gives the heading
+        "tf": rec.tf_topic if pose.get("kind") == "tf" else None,  # /tf is read only for /tf poses
+        "tf_static": rec.tf_static_topic,
+    }
+    out["pose"] = pose
+    scan: dict[str, Any] = {"topic": rec.lidar_topic, "count": len(rec.scan_times_ns()) if rec.has_lidar else 0}
+    if rec.has_lidar:
+        t = rec.scan_times_ns()
+        scan.update(_span(int(t.min()), int(t.max())))
+        if decode_scan and len(t):
+            try:
+                scan.update(_first_scan(rec))
+            except TopotrajError as e:
+                scan["error"] = str(e)
+    else:
+        scan["error"] = rec._no_lidar_message()
+    out["scan"] = scan
+    if rec.has_lidar and pose.get("topic") and scan.get("start_ns") is not None:
+        # Ingest interpolates a pose at each scan stamp: both must be on one clock and overlap.
+        lo, hi = max(scan["start_ns"], pose["start_ns"]), min(scan["end_ns"], pose["end_ns"])
+        out["scan_pose_overlap_s"] = round(max(0, hi - lo) / 1e9, 6)
+    out["notes"] = {k: v for k, v in rec.info.notes.items()}
+    return out
+
+
+def _first_scan(rec: RosRecording) -> dict:
+    """Fields and sizes of scan 0 as stored, and its point count after decoding into the ego frame."""
+    with rec._open() as be:
+        raw = next(iter(be.messages([rec.lidar_topic])))
+        msg = be.decode(raw)
+    fields = [
+        {
+            "name": f.name,
+            "offset": f.offset,
+            "datatype": POINTFIELD_NAMES.get(f.datatype, str(f.datatype)),
+            "count": f.count,
+        }
+        for f in cloud_fields(msg)
+    ]
+    s = next(rec.read_scans(np.array([0])))
+    pts = s.points
+    return {
+        "frame_id": msg.header.frame_id,
+        "height": int(msg.height),
+        "width": int(msg.width),
+        "point_step": int(msg.point_step),
+        "row_step": int(msg.row_step),
+        "is_bigendian": bool(msg.is_bigendian),
+        "fields": fields,
+        "points_in_message": int(msg.height) * int(msg.width),
+        "points_kept": int(len(pts)),
+        "intensity": rec.info.notes.get("intensity"),
+        "extrinsics": rec.info.notes.get("lidar_extrinsics", {}).get(msg.header.frame_id.lstrip("/")),
+        "ego_extent_m": None if len(pts) == 0 else {
+            "min": [round(float(v), 3) for v in pts[:, :3].min(0)],
+            "max": [round(float(v), 3) for v in pts[:, :3].max(0)],
+        },
+    }
