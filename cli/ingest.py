@@ -33,13 +33,22 @@ def ingest_command(
     include_current: bool = typer.Option(True, "--include-current/--exclude-current", help="Ground truth starts at the current keyframe (reference) or at the next one."),
     no_calib: bool = typer.Option(False, "--no-calib", help="KITTI: ignore calib_imu_to_velo.txt and use the default extrinsics."),
     sensor_height: float = typer.Option(1.73, "--sensor-height", help="LiDAR height above the ground in metres (z shift)."),
+    lidar_topic: Optional[str] = typer.Option(None, "--lidar-topic", help="MCAP/bag: PointCloud2 topic (default: found by type)."),
+    pose_topic: Optional[str] = typer.Option(None, "--pose-topic", help="MCAP/bag: NavSatFix, Odometry or /tf topic for poses."),
+    imu_topic: Optional[str] = typer.Option(None, "--imu-topic", help="MCAP/bag: Imu topic for the heading."),
+    frame: Optional[str] = typer.Option(None, "--frame", help="MCAP/bag: vehicle frame (tf child), e.g. base_link."),
+    intensity_max: Optional[float] = typer.Option(None, "--intensity-max", help="MCAP/bag: sensor intensity that maps to 1.0 (default per sensor)."),
+    no_lidar: bool = typer.Option(False, "--no-lidar", help="Ingest poses and labels only, skip the LiDAR BEV."),
 ) -> None:
     """Turn recordings into labelled shard stores (zarr v3)."""
     topomap = load_map(map_path) if map_path else None
     options = IngestOptions(
         labels=_label_params(keyframe_spacing, include_current),
         overwrite=overwrite,
-        source_options={"use_calib": not no_calib, "sensor_height_m": sensor_height},
+        lidar=not no_lidar,
+        source_options={"use_calib": not no_calib, "sensor_height_m": sensor_height, **{
+            k: v for k, v in {"lidar_topic": lidar_topic, "pose_topic": pose_topic, "imu_topic": imu_topic,
+                              "frame": frame, "intensity_max": intensity_max}.items() if v is not None}},
     )
     results, failures = [], []
     for src in sources:
@@ -50,12 +59,13 @@ def ingest_command(
             failures.append((src, str(e)))
             err_console.print(f"[bold red]failed:[/] {escape(str(e))}", highlight=False, soft_wrap=True)
     table = Table(title=f"ingest → {out}")
-    for col in ("recording", "store", "frames", "keyframes", "samples", "route dist. median (m)", "note"):
+    for col in ("recording", "store", "frames", "keyframes", "samples", "BEV", "route dist. median (m)", "note"):
         table.add_column(col)
     for r in results:
         s = r.stats
         table.add_row(
             Path(r.source).name, r.store.name, str(s.get("frames", "")), str(s.get("keyframes", "")), str(r.samples),
+            "yes" if s.get("bev") else "",
             f"{s['route_distance_median_m']:.2f}" if "route_distance_median_m" in s else "",
             "skipped: complete (use --overwrite)" if r.skipped else (f"{s['route_far_matches']} route matches > 5 m" if s.get("route_far_matches") else ""),
         )

@@ -81,16 +81,35 @@ def inspect_map(path: Path) -> bool:
 
 def inspect_recording(path: Path) -> bool:
     rec = open_recording(path)
-    if hasattr(rec, "summary"):
-        console.print(rec.summary())
-        return True
+    if rec.info.kind.startswith(("mcap", "rosbag")):
+        return inspect_ros(path)
     track = rec.pose_track()
     scans = rec.scan_times_ns()
     console.print(
         f"recording {escape(str(path))} ({rec.info.kind}): {len(track)} poses, {_span(track.t_ns)}, {track.crs}, "
         f"heading from {track.heading_source}; {len(scans)} LiDAR scans"
     )
+    if len(scans):
+        scan = next(rec.read_scans(np.array([0])))
+        console.print(f"first scan: {len(scan.points)} points (ego frame x, y, z, intensity)")
     console.print(escape(json.dumps(rec.info.notes)))
+    return True
+
+
+def inspect_ros(path: Path) -> bool:
+    from topotraj.toolkit.sources.ros.summary import summarize_recording
+
+    info = summarize_recording(path)
+    t = Table(title=f"{info['format']} {path.name}: {info['message_count']} messages over {info['duration_s']:.1f} s")
+    for col in ("topic", "type", "count", "span (s)", "ingest uses as"):
+        t.add_column(col)
+    uses = {v: k for k, v in info["uses"].items() if v}
+    for topic in info["topics"]:
+        t.add_row(topic["topic"], topic["type"], str(topic["count"]), f"{topic['duration_s']:.2f}", uses.get(topic["topic"], ""))
+    console.print(t)
+    for key in ("scan", "pose"):
+        if info.get(key):
+            console.print(f"[bold]{key}:[/] " + escape(json.dumps(info[key], default=str)))
     return True
 
 

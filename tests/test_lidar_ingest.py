@@ -3,14 +3,13 @@
 import numpy as np
 import pytest
 
-from conftest import shared_path
+from conftest import make_lidar_drive, shared_path
 from topotraj.toolkit.bev import quantize, rasterize_reference
 from topotraj.toolkit.errors import InputFormatError
 from topotraj.toolkit.grid import PAPER_GRID
 from topotraj.toolkit.ingest import IngestOptions, ingest_recording, load_map
 from topotraj.toolkit.shards.store import ShardStore, is_complete, partial_path
 from topotraj.toolkit.sources.kitti import KittiRawDrive
-from topotraj.toolkit.synth.plain_drive import write_plain_drive
 
 
 def test_stored_bev_equals_pykitti_based_computation(tmp_path):
@@ -46,19 +45,8 @@ def test_no_calib_uses_default_extrinsics_and_says_so(tmp_path):
     assert abs(np.median(ground[:, 2])) < 0.25  # ground near z = 0 after the 1.73 m shift
 
 
-def _lidar_drive(tmp_path, length_m=400.0):
-    drive, clicks = write_plain_drive(tmp_path, seed=5, length_m=length_m)
-    rng = np.random.default_rng(0)
-    n = len(list((drive / "oxts" / "data").glob("*.txt")))
-    (drive / "velodyne_points" / "data").mkdir(parents=True)
-    for i in range(n):
-        pts = rng.uniform([-40, -40, -2, 0], [40, 40, 2, 1], size=(2000, 4)).astype("<f4")
-        pts.tofile(drive / "velodyne_points" / "data" / f"{i:010d}.bin")
-    return drive, clicks
-
-
 def test_killed_ingest_resumes_where_it_stopped(tmp_path, monkeypatch):
-    drive, clicks = _lidar_drive(tmp_path / "rec")
+    drive, clicks = make_lidar_drive(tmp_path / "rec")
     topomap = load_map(clicks)
     calls = {"n": 0}
     real = KittiRawDrive.read_scans
@@ -86,7 +74,7 @@ def test_killed_ingest_resumes_where_it_stopped(tmp_path, monkeypatch):
 
 
 def test_truncated_bin_names_the_file(tmp_path):
-    drive, clicks = _lidar_drive(tmp_path / "rec", length_m=200)
+    drive, clicks = make_lidar_drive(tmp_path / "rec", length_m=200)
     bad = sorted((drive / "velodyne_points" / "data").glob("*.bin"))[0]
     bad.write_bytes(bad.read_bytes()[:-5])
     with pytest.raises(InputFormatError, match=rf"{bad.name}: size \d+ bytes is not a multiple of 16"):

@@ -54,6 +54,11 @@ def map_in_crs(topomap: TopoMap, crs: str) -> np.ndarray:
     """The map's vertices (M, 2) in ``crs`` (re-projected from WGS84 when the map used another zone)."""
     if topomap.crs == crs:
         return np.asarray(topomap.xy, np.float64)
+    if not crs.upper().startswith("EPSG:"):
+        raise MapError(
+            f"the recording's poses are in a local frame ({crs}: /tf or odometry, no GNSS), so a map in "
+            f"{topomap.crs} cannot be placed on them; record NavSatFix or pass --pose-topic with a GNSS topic"
+        )
     return wgs84_to_utm(topomap.latlon[:, 0], topomap.latlon[:, 1], crs)
 
 
@@ -151,23 +156,38 @@ def _open_resumable(final: Path, key: str):
 
 def write_bev(group, rec, scan_index: np.ndarray, start: int, options: IngestOptions, progress: Progress | None) -> None:
     """Rasterise the scans of every keyframe from row ``start`` on, one shard (64 rows) at a time,
-    recording progress after each shard so a killed ingest resumes where it stopped."""
+    recording progress after each shard so a killed ingest resumes where it stopped.
+
+    Compressing and writing a shard runs in a background thread while the next one is rasterised
+    (Blosc releases the GIL), so the two overlap on a multi-core machine.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
     from .bev import quantize, rasterize
 
     arr = group["bev"]
     total = len(scan_index)
     step = layout.SAMPLES_PER_SHARD
     start = (start // step) * step
-    intensity_max = float(options.source_options.get("intensity_max", 1.0))
-    for a in range(start, total, step):
-        b = min(a + step, total)
-        block = np.empty((b - a, 3, *options.grid.shape), np.uint8)
-        for j, scan in enumerate(rec.read_scans(scan_index[a:b])):
-            block[j] = quantize(rasterize(scan.points, options.grid, intensity_max))
+
+    def store(a: int, b: int, block: np.ndarray) -> None:
         arr[a:b] = block
         group.attrs["resume"] = {**dict(group.attrs).get("resume", {}), "bev_done": b}
-        if progress is not None:
-            progress("bev", b, total)
+
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="bev-writer") as writer:
+        pending = None
+        for a in range(start, total, step):
+            b = min(a + step, total)
+            block = np.empty((b - a, 3, *options.grid.shape), np.uint8)
+            for j, scan in enumerate(rec.read_scans(scan_index[a:b])):
+                block[j] = quantize(rasterize(scan.points, options.grid))  # sources give intensity in [0, 1]
+            if pending is not None:
+                pending.result()  # one shard in flight at most; re-raises a failed write
+            pending = writer.submit(store, a, b, block)
+            if progress is not None:
+                progress("bev", b, total)
+        if pending is not None:
+            pending.result()
 
 
 def ingest_recording(
@@ -187,7 +207,7 @@ def ingest_recording(
     """
     options = options or IngestOptions()
     source_path = Path(source_path)
-    rec = open_recording(source_path, **{k: v for k, v in options.source_options.items() if k != "intensity_max"})
+    rec = open_recording(source_path, **options.source_options)
     name = name or rec.info.name
     final = store_path(out_dir, name)
     if is_complete(final) and not options.overwrite:
@@ -201,7 +221,7 @@ def ingest_recording(
         what = "scans with a pose" if lidar else "usable poses"
         raise StoreError(f"{source_path}: only {len(track)} {what}; nothing to ingest")
     keyframes = select_keyframes(track.xy, options.labels.keyframe_spacing_m)
-    stats: dict = {"frames": len(track), "keyframes": int(len(keyframes))}
+    stats: dict = {"frames": len(track), "keyframes": int(len(keyframes)), "bev": bool(lidar)}
     arrays = track_arrays(track, keyframes)
     if lidar:
         scan_t = rec.scan_times_ns()

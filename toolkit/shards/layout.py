@@ -22,7 +22,7 @@ PARTIAL_SUFFIX = ".zarr.partial"
 SAMPLES_PER_SHARD = 64
 """Large per-sample arrays: one sample per inner chunk, this many per shard file."""
 
-LARGE_ROW_BYTES = 16 * 1024
+LARGE_ROW_BYTES = 4 * 1024
 """Arrays whose row is at least this big get per-sample chunks inside shards; smaller ones one chunk."""
 
 

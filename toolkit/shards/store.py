@@ -20,7 +20,11 @@ from zarr.codecs import BloscCodec
 from ..errors import StoreError
 from .layout import PARTIAL_SUFFIX, SCHEMA_NAME, SCHEMA_VERSION, STORE_SUFFIX, ArraySpec, chunking
 
-COMPRESSOR = BloscCodec(cname="zstd", clevel=3, shuffle="bitshuffle")
+def compressor(dtype: str) -> BloscCodec:
+    """Blosc zstd level 3; byte-shuffle for multi-byte types. For uint8 rasters shuffling only hurts
+    (a real KITTI BEV: 49 KB/sample unshuffled vs 85 KB bit-shuffled, and faster to decode)."""
+    shuffle = "noshuffle" if np.dtype(dtype).itemsize == 1 else "shuffle"
+    return BloscCodec(cname="zstd", clevel=3, shuffle=shuffle)
 
 
 def store_path(out_dir: Path | str, name: str) -> Path:
@@ -47,7 +51,7 @@ def create_array(group: zarr.Group, spec: ArraySpec, n: int) -> zarr.Array:
     fill = np.nan if np.dtype(spec.dtype).kind == "f" else 0
     return group.create_array(
         spec.name, shape=(n, *spec.tail), dtype=spec.dtype, chunks=chunks, shards=shards,
-        compressors=COMPRESSOR, fill_value=fill, dimension_names=None,
+        compressors=compressor(spec.dtype), fill_value=fill, dimension_names=None,
     )
 
 

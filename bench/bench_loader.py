@@ -1,0 +1,69 @@
+"""Loader throughput: shard samples → batch tensors, with augmentation, on one core.
+
+    .venv/bin/python bench/bench_loader.py [--samples-dir /tmp/topotraj-bench]
+
+Builds (once, cached) a LiDAR store from a generated drive with 120k-point Velodyne scans, then
+times TrajectoryDataset + BlockShuffleSampler + collate in the main process (num_workers=0, one
+torch thread), with flips and route shifts on. Prints samples/s and the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+
+def build(root: Path, length_m: float) -> Path:
+    from conftest import make_lidar_drive
+
+    from topotraj.toolkit.ingest import ingest_recording, load_map
+
+    stores = list((root / "s").glob("*.zarr"))
+    if stores:
+        return stores[0]
+    drive, clicks = make_lidar_drive(root / "rec", length_m=length_m, points=120_000)
+    t0 = time.perf_counter()
+    res = ingest_recording(drive, root / "s", load_map(clicks))
+    dt = time.perf_counter() - t0
+    print(f"built {res.store.name}: {res.samples} samples in {dt:.1f} s ({res.samples / dt:.0f} samples/s, 1 process)")
+    return res.store
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--samples-dir", type=Path, default=Path("/tmp/topotraj-bench-loader"))
+    ap.add_argument("--length-m", type=float, default=2400.0)
+    ap.add_argument("--batch", type=int, default=64)
+    args = ap.parse_args()
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {0})
+    torch.set_num_threads(1)
+    from topotraj.models.data import Augment, BlockShuffleSampler, TrajectoryDataset, collate
+
+    store = build(args.samples_dir, args.length_m)
+    ds = TrajectoryDataset([store], augment=Augment(), seed=0)
+    sampler = BlockShuffleSampler(ds, seed=0)
+    loader = torch.utils.data.DataLoader(ds, batch_size=args.batch, sampler=sampler, collate_fn=collate, num_workers=0)
+    for epoch in range(3):
+        sampler.set_epoch(epoch)
+        t0 = time.perf_counter()
+        n = 0
+        for batch in loader:
+            n += len(batch["index"])
+        dt = time.perf_counter() - t0
+        print(f"epoch {epoch}: {n} samples in {dt:.2f} s = {n / dt:.0f} samples/s per core "
+              f"(flip p=0.5, route shift ±1.5625 m, batch {args.batch})")
+    print(f"machine: {platform.machine()} {platform.processor() or ''} {os.cpu_count()} cores, python {platform.python_version()}, torch {torch.__version__}")
+
+
+if __name__ == "__main__":
+    main()

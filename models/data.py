@@ -1,0 +1,248 @@
+"""Training data: a torch ``Dataset`` over shard stores, with the SPEC §7 augmentations.
+
+Samples stay uint8 where the store keeps them (BEV, masks) until :func:`to_model_input` turns a
+batch into float on the device — 4× less host memory traffic and a faster hand-off to a GPU.
+
+    ds = TrajectoryDataset(["shards/2011_09_30_drive_0034_sync.zarr"], augment=Augment(), seed=0)
+    loader = DataLoader(ds, batch_size=64, sampler=BlockShuffleSampler(ds, seed=0), num_workers=2)
+    for batch in loader:
+        x = to_model_input(batch, device)        # (B, 4, 300, 400) float32: BEV / 255 ⊕ route mask
+
+Each item is a dict of numpy arrays (ego metres, x right, y forward):
+    bev          uint8   (3, H, W)        intensity, height, density · 255
+    route_mask   uint8   (H, W)           0/1, input channel 4
+    traj_mask    uint8   (h, w)           0/1 road-segmentation target (h, w = H/4, W/4)
+    heatmap      float32 (F, h, w)        one Gaussian per waypoint
+    target_uv    float32 (F, 2)           normalised waypoint coordinates (SPEC §4)
+    future       float32 (F, 2)           metric ground truth
+    past         float32 (P, 2)           nearest first, NaN-padded
+    route_offset float32 ()               lateral route shift applied (m)
+    flipped      bool    ()               left-right flip applied
+    index        int64   ()               global sample index
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset, Sampler
+
+from topotraj.toolkit.errors import ConfigError, StoreError
+from topotraj.toolkit.grid import BevGrid
+from topotraj.toolkit.labels.rasters import heatmaps, route_mask, trajectory_mask
+from topotraj.toolkit.labels.route import shift_route_x
+from topotraj.toolkit.labels.samples import LabelParams
+from topotraj.toolkit.shards.layout import SAMPLES_PER_SHARD
+from topotraj.toolkit.shards.store import ShardStore, find_stores
+
+REFERENCE_ROUTE_SHIFT_M = 1.5625
+"""Reference-equivalent route shift: it drew ±0.25 m, divided by the 0.16 m cell (pixels) and added
+that to metric coordinates, so the shift it trained with was ±0.25 / 0.16 = ±1.5625 m (SPEC §7)."""
+
+
+@dataclass(frozen=True)
+class Augment:
+    """SPEC §7 augmentations. ``flip_p``: probability of a left-right flip of everything;
+    ``route_shift_m``: the route alone is shifted along ego x by a constant uniform in ±this."""
+
+    flip_p: float = 0.5
+    route_shift_m: float = REFERENCE_ROUTE_SHIFT_M
+
+
+NO_AUGMENT = Augment(flip_p=0.0, route_shift_m=0.0)
+
+
+class _StoreHandle:
+    """A store opened lazily per process: zarr handles must not cross a fork."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._pid: int | None = None
+        self._store: ShardStore | None = None
+
+    def get(self) -> ShardStore:
+        if self._store is None or self._pid != os.getpid():
+            self._store = ShardStore(self.path)
+            self._pid = os.getpid()
+        return self._store
+
+
+class TrajectoryDataset(Dataset):
+    """Every labelled sample (with a BEV) of the given stores, as model inputs and targets.
+
+    Args:
+        stores: store paths or folders of stores (``find_stores`` expands a folder).
+        augment: augmentations; ``NO_AUGMENT`` for evaluation.
+        seed: base seed; item ``i`` of epoch ``e`` draws from ``(seed, e, i)`` so runs repeat exactly,
+            whatever the number of workers.
+        cache_blocks: decoded 64-sample BEV blocks kept per process (pair with :class:`BlockShuffleSampler`).
+    """
+
+    def __init__(self, stores: Sequence[Path | str], augment: Augment = NO_AUGMENT, seed: int = 0, cache_blocks: int = 4):
+        paths = [p for s in stores for p in find_stores(s)]
+        if not paths:
+            raise StoreError(f"no shard stores found in {', '.join(map(str, stores))}; run topotraj ingest first")
+        self.handles = [_StoreHandle(p) for p in paths]
+        self.augment = augment
+        self.seed = int(seed)
+        self.epoch = 0
+        self.cache_blocks = cache_blocks
+        self._small_cache: dict[int, dict[str, np.ndarray]] = {}
+        self._bev_cache: dict[tuple[int, int], np.ndarray] = {}
+        counts, grids, params = [], [], []
+        for h in self.handles:
+            st = h.get()
+            if not st.attrs.get("labelled") or not st.has_bev:
+                raise StoreError(
+                    f"{st.path} lacks {'labels' if not st.attrs.get('labelled') else 'a LiDAR BEV'}; "
+                    "training needs stores ingested from a LiDAR recording with --map"
+                )
+            counts.append(len(st))
+            grids.append(BevGrid.from_dict(st.attrs["grid"]))
+            params.append(LabelParams.from_dict(st.attrs["label_params"]))
+        if any(g != grids[0] for g in grids):
+            raise StoreError("the stores use different BEV grids; ingest them with the same grid")
+        self.grid, self.params = grids[0], params[0]
+        if augment.flip_p > 0 and self.grid.x_min_m != -self.grid.x_max_m:
+            raise ConfigError(
+                f"left-right flips need a grid symmetric in x, this one spans [{self.grid.x_min_m}, {self.grid.x_max_m}] m; "
+                "set flip_p = 0 or use a symmetric grid"
+            )
+        self.offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def locate(self, index: int) -> tuple[int, int]:
+        """(store number, row in that store) of a global sample index."""
+        s = int(np.searchsorted(self.offsets, index, side="right") - 1)
+        return s, int(index - self.offsets[s])
+
+    def _small(self, s: int) -> dict[str, np.ndarray]:
+        """The store's small per-sample arrays (geometry, keyframe map), read once per process."""
+        if s not in self._small_cache:
+            st = self.handles[s].get()
+            self._small_cache[s] = {n: st.read(n) for n in ("sample_keyframe", "future", "past", "route", "route_past")}
+        return self._small_cache[s]
+
+    def _bev_block(self, s: int, b: int) -> np.ndarray:
+        """BEV rows of the samples of block ``b`` (64 samples) of store ``s``, one contiguous read."""
+        key = (s, b)
+        if key not in self._bev_cache:
+            st = self.handles[s].get()
+            kf = self._small(s)["sample_keyframe"][b * SAMPLES_PER_SHARD : (b + 1) * SAMPLES_PER_SHARD]
+            lo, hi = int(kf.min()), int(kf.max()) + 1
+            bev = st.array("bev")[lo:hi]
+            if len(self._bev_cache) >= self.cache_blocks:
+                self._bev_cache.pop(next(iter(self._bev_cache)))  # oldest first
+            self._bev_cache[key] = bev[kf - lo]
+        return self._bev_cache[key]
+
+    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
+        return {k: v[0] for k, v in self.__getitems__([index]).items()}
+
+    def __getitems__(self, indices: Sequence[int]) -> dict[str, np.ndarray]:
+        """A whole batch, written straight into batch arrays (the DataLoader calls this with the
+        batch's indices; no per-item dicts to stack). Targets are drawn from the stored geometry,
+        which is cheaper than decoding the stored rasters and is needed anyway when augmenting."""
+        g, p = self.grid, self.params
+        n = len(indices)
+        h, w = g.shape
+        th, tw = g.scaled_shape(p.target_scale)
+        f = p.num_future
+        out = {
+            "bev": np.empty((n, 3, h, w), np.uint8),
+            "route_mask": np.empty((n, h, w), np.uint8),
+            "traj_mask": np.empty((n, th, tw), np.uint8),
+            "heatmap": np.empty((n, f, th, tw), np.float32),
+            "target_uv": np.empty((n, f, 2), np.float32),
+            "future": np.empty((n, f, 2), np.float32),
+            "past": np.empty((n, p.num_past, 2), np.float32),
+            "route_offset": np.zeros(n, np.float32),
+            "flipped": np.zeros(n, np.bool_),
+            "index": np.asarray(indices, np.int64),
+        }
+        for j, index in enumerate(indices):
+            s, row = self.locate(int(index))
+            b, r = divmod(row, SAMPLES_PER_SHARD)
+            small = self._small(s)
+            rng = np.random.default_rng([self.seed, self.epoch, int(index)])
+            flip = self.augment.flip_p > 0 and rng.random() < self.augment.flip_p
+            offset = float(rng.uniform(-self.augment.route_shift_m, self.augment.route_shift_m)) if self.augment.route_shift_m > 0 else 0.0
+            future, past = small["future"][row], small["past"][row]
+            route, route_past = small["route"][row], small["route_past"][row]
+            bev = self._bev_block(s, b)[r]
+            if flip:
+                future, past, route, route_past = (_mirror(a) for a in (future, past, route, route_past))
+                bev = bev[:, :, ::-1]
+            if offset:
+                route, route_past = shift_route_x(route, offset), shift_route_x(route_past, offset)
+            out["bev"][j] = bev
+            out["route_mask"][j] = route_mask(route_past, route, g, p.road_width_m)
+            out["traj_mask"][j] = trajectory_mask(past, future, g, p.road_width_m, p.target_scale)
+            out["heatmap"][j] = heatmaps(future, g, p.target_scale)
+            out["future"][j] = future
+            out["past"][j] = past
+            out["route_offset"][j] = offset
+            out["flipped"][j] = flip
+        out["target_uv"][:] = g.normalise(out["future"])
+        return out
+
+
+def _mirror(xy: np.ndarray) -> np.ndarray:
+    out = np.array(xy, dtype=np.float32, copy=True)
+    out[..., 0] = -out[..., 0]
+    return out
+
+
+class BlockShuffleSampler(Sampler[int]):
+    """Shuffles the order of 64-sample blocks, then the samples within each block, per epoch.
+
+    Every sample comes once per epoch; consecutive indices share a block, so each shard file is read
+    and decoded once per epoch instead of once per sample.
+    """
+
+    def __init__(self, dataset: TrajectoryDataset, seed: int = 0):
+        self.dataset = dataset
+        self.seed = seed
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+        self.dataset.set_epoch(epoch)
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __iter__(self) -> Iterator[int]:
+        rng = np.random.default_rng([self.seed, self.epoch])
+        blocks = []
+        for s in range(len(self.dataset.handles)):
+            a, e = int(self.dataset.offsets[s]), int(self.dataset.offsets[s + 1])
+            for b in range(a, e, SAMPLES_PER_SHARD):
+                blocks.append(np.arange(b, min(b + SAMPLES_PER_SHARD, e)))
+        for k in rng.permutation(len(blocks)):
+            yield from (int(i) for i in rng.permutation(blocks[k]))
+
+
+def collate(batch: dict[str, np.ndarray] | list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
+    """Batch arrays → tensors without copying (uint8 stays uint8). Accepts the dict that
+    ``__getitems__`` returns or, for other callers, a list of single items."""
+    if isinstance(batch, list):
+        batch = {k: np.stack([it[k] for it in batch]) for k in batch[0]}
+    return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in batch.items()}
+
+
+def to_model_input(batch: dict[str, torch.Tensor], device: torch.device | str = "cpu") -> torch.Tensor:
+    """(B, 4, H, W) float32 on ``device``: BEV / 255 ⊕ route mask (conversion happens on the device)."""
+    bev = batch["bev"].to(device, non_blocking=True)
+    route = batch["route_mask"].to(device, non_blocking=True)
+    return torch.cat([bev.float().div_(255.0), route.unsqueeze(1).float()], dim=1)
