@@ -9,14 +9,13 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from topotraj.toolkit.errors import TopotrajError
-from topotraj.toolkit.ingest import IngestOptions, ingest_recording, load_map
+from topotraj.toolkit.ingest import IngestFailure, IngestOptions, IngestResult, ingest_many, load_map
 from topotraj.toolkit.labels.samples import LabelParams
 from topotraj.toolkit.relabel import relabel_store
 from topotraj.toolkit.shards.store import find_stores
 
 from ._common import console, err_console, fail, user_errors
-from .progress import stage_bars
+from .progress import make_progress, stage_bars
 
 
 def _label_params(spacing: float, include_current: bool) -> LabelParams:
@@ -27,7 +26,7 @@ def _label_params(spacing: float, include_current: bool) -> LabelParams:
 def ingest_command(
     sources: List[Path] = typer.Argument(..., help="Recordings: KITTI raw drive folders, reference keyframe CSVs, .mcap, .bag, ROS2 bag folders."),
     out: Path = typer.Option(..., "-o", "--out", help="Output folder; one <recording>.zarr store per recording."),
-    map_path: Optional[Path] = typer.Option(None, "--map", help="Topometric map (build-map output or any click file) to label against."),
+    map_paths: Optional[List[Path]] = typer.Option(None, "--map", help="Topometric map (build-map output or any click file) to label against: once for all recordings, or once per recording in the same order."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Rebuild stores that are already complete (default: skip them)."),
     keyframe_spacing: float = typer.Option(2.0, "--keyframe-spacing", help="Keep a frame every this many metres of travel."),
     include_current: bool = typer.Option(True, "--include-current/--exclude-current", help="Ground truth starts at the current keyframe (reference) or at the next one."),
@@ -39,9 +38,14 @@ def ingest_command(
     frame: Optional[str] = typer.Option(None, "--frame", help="MCAP/bag: vehicle frame (tf child), e.g. base_link."),
     intensity_max: Optional[float] = typer.Option(None, "--intensity-max", help="MCAP/bag: sensor intensity that maps to 1.0 (default per sensor)."),
     no_lidar: bool = typer.Option(False, "--no-lidar", help="Ingest poses and labels only, skip the LiDAR BEV."),
+    workers: int = typer.Option(1, "--workers", help="Recordings ingested in parallel (processes)."),
 ) -> None:
     """Turn recordings into labelled shard stores (zarr v3)."""
-    topomap = load_map(map_path) if map_path else None
+    map_paths = map_paths or []
+    if len(map_paths) not in (0, 1, len(sources)):
+        fail(f"give --map once (for every recording) or once per recording; got {len(map_paths)} maps for {len(sources)} recordings")
+    loaded = [load_map(m) for m in map_paths]
+    maps = loaded * len(sources) if len(loaded) == 1 else (loaded or [None] * len(sources))
     options = IngestOptions(
         labels=_label_params(keyframe_spacing, include_current),
         overwrite=overwrite,
@@ -50,14 +54,20 @@ def ingest_command(
             k: v for k, v in {"lidar_topic": lidar_topic, "pose_topic": pose_topic, "imu_topic": imu_topic,
                               "frame": frame, "intensity_max": intensity_max}.items() if v is not None}},
     )
-    results, failures = [], []
-    for src in sources:
-        try:
-            with stage_bars(src.name) as progress:
-                results.append(ingest_recording(src, out, topomap, options, progress))
-        except TopotrajError as e:
-            failures.append((src, str(e)))
-            err_console.print(f"[bold red]failed:[/] {escape(str(e))}", highlight=False, soft_wrap=True)
+    with make_progress() as bars:
+        tasks: dict[tuple[str, str], int] = {}
+
+        def progress(source: str, stage: str, done: int, total: int) -> None:
+            key = (source, stage)
+            if key not in tasks:
+                tasks[key] = bars.add_task(f"{Path(source).name} {stage}", total=total)
+            bars.update(tasks[key], completed=done, total=total)
+
+        outcomes = ingest_many(list(sources), out, maps, options, workers, progress)
+    results = [r for r in outcomes if isinstance(r, IngestResult)]
+    failures = [(Path(r.source), r.message) for r in outcomes if isinstance(r, IngestFailure)]
+    for _, message in failures:
+        err_console.print(f"[bold red]failed:[/] {escape(message)}", highlight=False, soft_wrap=True)
     table = Table(title=f"ingest → {out}")
     for col in ("recording", "store", "frames", "keyframes", "samples", "BEV", "route dist. median (m)", "note"):
         table.add_column(col)

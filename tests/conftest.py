@@ -24,7 +24,7 @@ def shared_data() -> Path:
     return shared_path()
 
 
-def make_lidar_drive(root: Path, length_m: float = 400.0, seed: int = 5, points: int = 2000):
+def make_lidar_drive(root: Path, length_m: float = 400.0, seed: int = 5, points: int = 2000, drive: int = 9000):
     """A KITTI raw drive with OXTS (plain generated geometry) and uniform random Velodyne scans.
 
     The scans carry no scene; they exercise the real file formats and the BEV path. Returns
@@ -32,7 +32,7 @@ def make_lidar_drive(root: Path, length_m: float = 400.0, seed: int = 5, points:
     """
     from topotraj.toolkit.synth.plain_drive import write_plain_drive
 
-    drive, clicks = write_plain_drive(root, seed=seed, length_m=length_m)
+    drive, clicks = write_plain_drive(root, seed=seed, length_m=length_m, drive=drive)
     rng = np.random.default_rng(seed)
     n = len(list((drive / "oxts" / "data").glob("*.txt")))
     (drive / "velodyne_points" / "data").mkdir(parents=True)

@@ -296,3 +296,84 @@ def _is_topotraj_map(path: Path) -> bool:
         return any(isinstance(f, dict) and (f.get("properties") or {}).get("kind") == KIND for f in features)
     except (ValueError, UnicodeDecodeError):
         return False
+
+
+@dataclass
+class IngestFailure:
+    source: str
+    message: str
+
+
+def _ingest_worker(args) -> IngestResult | IngestFailure:
+    """One recording in a worker process; errors come back as values so the batch goes on."""
+    from .errors import TopotrajError
+
+    source, out_dir, topomap, options, queue = args
+
+    def progress(stage: str, done: int, total: int) -> None:
+        if queue is not None:
+            queue.put((str(source), stage, done, total))
+
+    try:
+        return ingest_recording(source, out_dir, topomap, options, progress)
+    except TopotrajError as e:
+        return IngestFailure(str(source), str(e))
+
+
+def ingest_many(
+    sources: list[Path],
+    out_dir: Path,
+    maps: list[TopoMap | None],
+    options: IngestOptions,
+    workers: int = 1,
+    progress: Callable[[str, str, int, int], None] | None = None,
+) -> list[IngestResult | IngestFailure]:
+    """Ingest recordings, ``workers`` at a time in separate processes; one result per source, in order.
+
+    ``maps`` holds one map per source (or None for unlabelled ingest). A failing recording becomes an
+    :class:`IngestFailure` and the others go on. ``progress(source, stage, done, total)`` is called
+    in this process as workers advance.
+    """
+    names: dict[str, Path] = {}
+    for s in sources:
+        name = open_recording(s, **options.source_options).info.name
+        if name in names:
+            raise StoreError(
+                f"{names[name]} and {s} would both be stored as {name}.zarr; ingest them into different -o folders"
+            )
+        names[name] = s
+    if workers <= 1 or len(sources) <= 1:
+        return [_run_with_progress(s, out_dir, m, options, progress) for s, m in zip(sources, maps)]
+    import multiprocessing as mp
+    import queue as queue_mod
+    from concurrent.futures import ProcessPoolExecutor, wait
+
+    ctx = mp.get_context("spawn")  # no inherited zarr/thread state in the workers
+    with ctx.Manager() as manager:
+        q = manager.Queue()
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = [pool.submit(_ingest_worker, (s, out_dir, m, options, q)) for s, m in zip(sources, maps)]
+            pending = set(futures)
+            while pending:
+                _, pending = wait(pending, timeout=0.2)
+                while True:
+                    try:
+                        event = q.get_nowait()
+                    except queue_mod.Empty:
+                        break
+                    if progress is not None:
+                        progress(*event)
+            return [f.result() for f in futures]
+
+
+def _run_with_progress(source, out_dir, topomap, options, progress) -> IngestResult | IngestFailure:
+    from .errors import TopotrajError
+
+    def report(stage: str, done: int, total: int) -> None:
+        if progress is not None:
+            progress(str(source), stage, done, total)
+
+    try:
+        return ingest_recording(source, out_dir, topomap, options, report)
+    except TopotrajError as e:
+        return IngestFailure(str(source), str(e))

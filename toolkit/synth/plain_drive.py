@@ -86,15 +86,16 @@ def clicks_along(centre: np.ndarray, rng: np.random.Generator, noise_m: float = 
     return pts + rng.normal(0, noise_m, size=pts.shape)
 
 
-def write_plain_drive(out_dir: Path | str, seed: int = 0, length_m: float = 900.0) -> tuple[Path, Path]:
-    """Write a KITTI raw OXTS drive and its click file; returns (drive folder, clicks CSV)."""
+def write_plain_drive(out_dir: Path | str, seed: int = 0, length_m: float = 900.0, drive: int = 9000) -> tuple[Path, Path]:
+    """Write a KITTI raw OXTS drive ``2011_09_30_drive_<drive>_sync`` and its click file; returns
+    (drive folder, clicks CSV)."""
     rng = np.random.default_rng(seed)
     out_dir = Path(out_dir)
     centre = road_centreline(rng, length_m)
     track = drive_along(centre, rng)
-    drive = write_oxts(out_dir / "2011_09_30" / "2011_09_30_drive_9000_sync", track)
+    folder = write_oxts(out_dir / "2011_09_30" / f"2011_09_30_drive_{drive:04d}_sync", track)
     clicks = densify(clicks_along(centre, rng), 2.0)
     latlon = utm_to_wgs84(clicks, CRS)
     csv_path = out_dir / "plain_drive_hmi.csv"
     csv_path.write_text("".join(f"0.0,{lat:.10f},{lon:.10f},0.0,0.0\n" for lat, lon in latlon))
-    return drive, csv_path
+    return folder, csv_path
