@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import typer
@@ -113,8 +114,37 @@ def inspect_ros(path: Path) -> bool:
     return True
 
 
+def write_preview(store_path: Path, out: Path, count: int) -> Path:
+    """A PNG of ``count`` samples spread over the store: BEV, route (blue), ground truth (red), past (grey)."""
+    from topotraj.toolkit.eval.render import mosaic, sample_panel, write_png
+    from topotraj.toolkit.grid import BevGrid
+
+    store = ShardStore(store_path)
+    if not store.attrs.get("labelled") and not store.has_bev:
+        fail(f"{store_path} has neither labels nor a BEV to draw; ingest it with --map or from a LiDAR recording")
+    grid = BevGrid.from_dict(store.attrs["grid"])
+    labelled = bool(store.attrs.get("labelled"))
+    n = len(store) if labelled else int(store.array("bev").shape[0])
+    rows = np.unique(np.linspace(0, n - 1, min(count, n)).astype(int))
+    panels = []
+    empty = np.full((0, 2), np.nan)
+    for i in rows:
+        k = int(store.array("sample_keyframe")[i]) if labelled else int(i)
+        bev = store.array("bev")[k] if store.has_bev else None
+        geo = {name: store.array(name)[i] for name in ("route", "route_past", "future", "past")} if labelled else {}
+        panels.append(sample_panel(
+            grid, geo.get("route", empty), geo.get("route_past", empty), geo.get("future", empty), geo.get("past", empty),
+            bev=bev, title=f"{store.name} #{i}",
+        ))
+    return write_png(out, mosaic(panels, columns=min(3, len(panels))))
+
+
 @user_errors
-def inspect_command(path: Path = typer.Argument(..., help="A shard store (or a folder of them), a map file or a recording.")) -> None:
+def inspect_command(
+    path: Path = typer.Argument(..., help="A shard store (or a folder of them), a map file or a recording."),
+    preview: Optional[Path] = typer.Option(None, "--preview", help="Stores: write a PNG of a few samples (BEV, route blue, ground truth red, past grey)."),
+    samples: int = typer.Option(6, "--samples", help="How many samples the preview shows."),
+) -> None:
     """Summarise a store, a map or a recording and validate it against its schema."""
     if not path.exists():
         fail(f"{path} does not exist")
@@ -122,12 +152,17 @@ def inspect_command(path: Path = typer.Argument(..., help="A shard store (or a f
     if path.suffix in (".geojson", ".json") and path.is_file():
         ok = inspect_map(path)
     elif (path / "zarr.json").is_file() or (path.is_dir() and any(path.glob("*.zarr"))):
-        for p in find_stores(path):
+        stores = find_stores(path)
+        for p in stores:
             try:
                 ok &= inspect_store(p)
             except StoreError as e:
                 console.print(f"[red]{escape(str(e))}[/]")
                 ok = False
+        if preview is not None and stores:
+            for p in stores:
+                out = preview if len(stores) == 1 else preview.with_name(f"{preview.stem}-{p.name[:-5]}{preview.suffix}")
+                console.print(f"preview: {write_preview(p, out, samples)}")
     else:
         ok = inspect_recording(path)
     if not ok:

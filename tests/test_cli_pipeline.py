@@ -91,3 +91,19 @@ def test_a_failing_recording_does_not_stop_the_others(tmp_path):
     assert p.returncode == 1
     assert "0000000000.txt: expected 30 OXTS fields" in p.stderr and "1 of 2 recording(s) failed" in p.stderr
     assert (tmp_path / "s" / f"{drive.name}.zarr" / "zarr.json").is_file()
+
+
+def test_ingest_and_preview_real_lidar_recordings(tmp_path):
+    kitti = shared_path("realdata", "kitti_raw_2011_10_03_drive_0027_f0-5", "2011_10_03", "2011_10_03_drive_0027_sync")
+    mcap = shared_path("realdata", "mcap_ros2_kitti2mcap_drive0002_f0-2", "kitti_2011_09_26_drive_0002_f0-2.mcap")
+    topotraj("ingest", kitti, mcap, "-o", tmp_path / "s", "--workers", "2")
+    out = topotraj("inspect", tmp_path / "s", "--preview", tmp_path / "p.png").stdout
+    assert out.count("LiDAR BEV") == 2 and "INVALID" not in out
+    for name in ("2011_10_03_drive_0027_sync", "kitti_2011_09_26_drive_0002_f0-2"):
+        png = (tmp_path / f"p-{name}.png").read_bytes()
+        assert png[:4] == b"\x89PNG"
+    # a LiDAR-only recording without poses: one line naming its topics, nothing left behind
+    ouster = shared_path("realdata", "mcap_ros1_ouster_os1", "test.mcap")
+    p = topotraj("ingest", ouster, "-o", tmp_path / "o", check=False)
+    assert p.returncode == 1 and "LiDAR-only" in p.stderr and "/os1_cloud_node/points" in p.stderr
+    assert "Traceback" not in p.stderr and not list((tmp_path / "o").glob("*.zarr"))
