@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_loader.py [--samples-dir /tmp/topotraj-bench]
 
-Builds (once, cached) a LiDAR store from a generated drive with 120k-point Velodyne scans, then
+Builds (once, cached) a LiDAR store from a generated drive whose scans are real 124k-point KITTI scans, then
 times TrajectoryDataset + BlockShuffleSampler + collate in the main process (num_workers=0, one
 torch thread), with flips and route shifts on. Prints samples/s and the machine.
 """
@@ -16,32 +16,32 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-def build(root: Path, length_m: float) -> Path:
-    from conftest import make_lidar_drive
+def build(root: Path, frames: int) -> Path:
+    """A LiDAR store whose scans are the six real KITTI scans, cycled (see bench_ingest.py)."""
+    from bench_ingest import make
 
-    from topotraj.toolkit.ingest import ingest_recording, load_map
+    from topotraj.toolkit.ingest import IngestOptions, ingest_recording, load_map
 
     stores = list((root / "s").glob("*.zarr"))
     if stores:
         return stores[0]
-    drive, clicks = make_lidar_drive(root / "rec", length_m=length_m, points=120_000)
+    kitti, _, clicks = make(root / "rec", frames, 1)
     t0 = time.perf_counter()
-    res = ingest_recording(drive, root / "s", load_map(clicks))
+    res = ingest_recording(kitti[0], root / "s", load_map(clicks[0]), IngestOptions())
     dt = time.perf_counter() - t0
-    print(f"built {res.store.name}: {res.samples} samples in {dt:.1f} s ({res.samples / dt:.0f} samples/s, 1 process)")
+    print(f"built {res.store.name}: {res.samples} samples in {dt:.1f} s")
     return res.store
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--samples-dir", type=Path, default=Path("/tmp/topotraj-bench-loader"))
-    ap.add_argument("--length-m", type=float, default=2400.0)
+    ap.add_argument("--frames", type=int, default=2400)
     ap.add_argument("--batch", type=int, default=64)
     args = ap.parse_args()
     if hasattr(os, "sched_setaffinity"):
@@ -49,7 +49,7 @@ def main() -> None:
     torch.set_num_threads(1)
     from topotraj.models.data import Augment, BlockShuffleSampler, TrajectoryDataset, collate
 
-    store = build(args.samples_dir, args.length_m)
+    store = build(args.samples_dir, args.frames)
     ds = TrajectoryDataset([store], augment=Augment(), seed=0)
     sampler = BlockShuffleSampler(ds, seed=0)
     loader = torch.utils.data.DataLoader(ds, batch_size=args.batch, sampler=sampler, collate_fn=collate, num_workers=0)

@@ -143,7 +143,9 @@ class TrajectoryDataset(Dataset):
             bev = st.array("bev")[lo:hi]
             if len(self._bev_cache) >= self.cache_blocks:
                 self._bev_cache.pop(next(iter(self._bev_cache)))  # oldest first
-            self._bev_cache[key] = bev[kf - lo]
+            rows = kf - lo
+            # samples are consecutive keyframes almost always: keep a view, copy only when they are not
+            self._bev_cache[key] = bev if np.array_equal(rows, np.arange(len(bev))) else bev[rows]
         return self._bev_cache[key]
 
     def __getitem__(self, index: int) -> dict[str, np.ndarray]:

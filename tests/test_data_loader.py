@@ -6,7 +6,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from conftest import make_lidar_drive
-from topotraj.models.data import NO_AUGMENT, Augment, BlockShuffleSampler, TrajectoryDataset, collate, to_model_input
+from topotraj.models.data import Augment, BlockShuffleSampler, TrajectoryDataset, collate, to_model_input
 from topotraj.toolkit.errors import StoreError
 from topotraj.toolkit.ingest import IngestOptions, ingest_recording, load_map
 from topotraj.toolkit.labels.rasters import heatmaps, route_mask

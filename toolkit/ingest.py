@@ -72,6 +72,33 @@ def check_map_near(track_xy: np.ndarray, route_xy: np.ndarray, source: str, map_
         )
 
 
+def label_track(
+    track: PoseTrack, topomap: TopoMap, params: LabelParams, grid: BevGrid, where: str, progress: Progress | None
+) -> tuple[dict[str, np.ndarray], dict]:
+    """(per-sample label arrays, label statistics) of ``track`` against ``topomap``."""
+    route_xy = map_in_crs(topomap, track.crs)
+    check_map_near(track.xy, route_xy, where, topomap.meta.get("path", "the map"))
+    labels = build_labels(track, route_xy, params)
+    done = [0]
+
+    def tick(k: int) -> None:
+        done[0] += k
+        if progress is not None:
+            progress("labels", done[0], len(labels))
+
+    return label_arrays(labels, grid, params, tick), labels.stats
+
+
+def map_attrs(topomap: TopoMap | None) -> dict | None:
+    """The ``map`` attribute of a store: which map labelled it."""
+    if topomap is None:
+        return None
+    return {
+        "path": topomap.meta.get("path", ""), "sha256": topomap.meta.get("sha256", ""), "crs": topomap.crs,
+        "spacing_m": topomap.spacing_m, "vertices": len(topomap), "sources": topomap.sources,
+    }
+
+
 def _stores_attrs(
     track: PoseTrack, info, options: IngestOptions, topomap: TopoMap | None, stats: dict, source_path: Path
 ) -> dict:
@@ -82,10 +109,7 @@ def _stores_attrs(
         "crs": track.crs,
         "heading_source": track.heading_source,
         "source": {"path": str(source_path), "name": info.name, "kind": info.kind, "files": info.files, "notes": info.notes},
-        "map": None if topomap is None else {
-            "path": topomap.meta.get("path", ""), "sha256": topomap.meta.get("sha256", ""), "crs": topomap.crs,
-            "spacing_m": topomap.spacing_m, "vertices": len(topomap), "sources": topomap.sources,
-        },
+        "map": map_attrs(topomap),
         "labelled": topomap is not None,
         "stats": stats,
     }
@@ -228,19 +252,9 @@ def ingest_recording(
         arrays["keyframes/scan_index"] = scans[keyframes]
         arrays["keyframes/scan_dt_ns"] = scan_t[scans[keyframes]] - track.t_ns[keyframes]
     if topomap is not None:
-        route_xy = map_in_crs(topomap, track.crs)
-        check_map_near(track.xy, route_xy, str(source_path), topomap.meta.get("path", "the map"))
-        labels = build_labels(track, route_xy, options.labels)
-        stats.update(labels.stats)
-        total = len(labels)
-        done = [0]
-
-        def tick(k: int) -> None:
-            done[0] += k
-            if progress is not None:
-                progress("labels", done[0], total)
-
-        arrays.update(label_arrays(labels, options.grid, options.labels, tick))
+        label_arr, label_stats = label_track(track, topomap, options.labels, options.grid, str(source_path), progress)
+        arrays.update(label_arr)
+        stats.update(label_stats)
     key = _resume_key(source_path, options, topomap)
     resumed = _open_resumable(final, key) if lidar else None
     if resumed is not None:

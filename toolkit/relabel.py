@@ -9,10 +9,9 @@ import numpy as np
 
 from .errors import StoreError
 from .grid import BevGrid
-from .ingest import Progress, check_map_near, map_in_crs, specs_for, IngestOptions
-from .labels.arrays import label_arrays
+from .ingest import IngestOptions, Progress, label_track, map_attrs, specs_for
 from .labels.keyframes import select_keyframes
-from .labels.samples import LabelParams, build_labels
+from .labels.samples import LabelParams
 from .maps.topomap import TopoMap
 from .shards import layout
 from .shards.store import ShardStore, clone_store_for_rewrite, finish_store, write_arrays
@@ -56,18 +55,7 @@ def relabel_store(
                 f"{path}: keyframe spacing {params.keyframe_spacing_m} m selects other keyframes than the stored "
                 "LiDAR BEV; rerun topotraj ingest --overwrite with that spacing instead"
             )
-    route_xy = map_in_crs(topomap, track.crs)
-    check_map_near(track.xy, route_xy, str(path), topomap.meta.get("path", "the map"))
-    labels = build_labels(track, route_xy, params)
-    total = len(labels)
-    done = [0]
-
-    def tick(k: int) -> None:
-        done[0] += k
-        if progress is not None:
-            progress("labels", done[0], total)
-
-    arrays = label_arrays(labels, grid, params, tick)
+    arrays, label_stats = label_track(track, topomap, params, grid, str(path), progress)
     keep = [n for n in store.names() if n not in layout.LABEL_ARRAYS and not n.startswith("keyframes/")]
     if store.has_bev:
         keep += [n for n in store.names() if n.startswith("keyframes/")]
@@ -83,11 +71,7 @@ def relabel_store(
     write_arrays(group, specs_for(IngestOptions(grid=grid, labels=params)), arrays)
     attrs = dict(store.attrs)
     stats = dict(attrs.get("stats", {}))
-    stats.update(labels.stats)
-    attrs.update(
-        label_params=params.to_dict(), labelled=True, stats=stats,
-        map={"path": topomap.meta.get("path", ""), "sha256": topomap.meta.get("sha256", ""), "crs": topomap.crs,
-             "spacing_m": topomap.spacing_m, "vertices": len(topomap), "sources": topomap.sources},
-    )
+    stats.update(label_stats)
+    attrs.update(label_params=params.to_dict(), labelled=True, stats=stats, map=map_attrs(topomap))
     finish_store(group, path, attrs)
-    return total
+    return int(label_stats["samples"])

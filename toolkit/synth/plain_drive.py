@@ -27,7 +27,7 @@ def road_centreline(rng: np.random.Generator, length_m: float) -> np.ndarray:
     total = 0.0
     while total < length_m:
         straight = rng.uniform(60, 180)
-        for s in np.arange(1.0, straight, 1.0):
+        for _ in np.arange(1.0, straight, 1.0):
             pts.append(pts[-1] + [np.cos(heading), np.sin(heading)])
         total += straight
         turn = np.deg2rad(rng.uniform(45, 100)) * rng.choice([-1, 1])
