@@ -11,6 +11,7 @@ from rich.table import Table
 
 from topotraj.toolkit.ingest import IngestFailure, IngestOptions, IngestResult, ingest_many, load_map
 from topotraj.toolkit.labels.samples import LabelParams
+from topotraj.toolkit.maps.build import resolve_crs
 from topotraj.toolkit.relabel import relabel_store
 from topotraj.toolkit.shards.store import find_stores
 
@@ -39,8 +40,10 @@ def ingest_command(
     intensity_max: Optional[float] = typer.Option(None, "--intensity-max", help="MCAP/bag: sensor intensity that maps to 1.0 (default per sensor)."),
     no_lidar: bool = typer.Option(False, "--no-lidar", help="Ingest poses and labels only, skip the LiDAR BEV."),
     workers: int = typer.Option(1, "--workers", help="Recordings ingested in parallel (processes)."),
+    crs: Optional[str] = typer.Option(None, "--crs", help="Projected CRS for the poses, e.g. EPSG:32632 (default: the UTM zone of the data)."),
 ) -> None:
     """Turn recordings into labelled shard stores (zarr v3)."""
+    crs = resolve_crs(crs) if crs else None
     map_paths = map_paths or []
     if len(map_paths) not in (0, 1, len(sources)):
         fail(f"give --map once (for every recording) or once per recording; got {len(map_paths)} maps for {len(sources)} recordings")
@@ -52,7 +55,7 @@ def ingest_command(
         lidar=not no_lidar,
         source_options={"use_calib": not no_calib, "sensor_height_m": sensor_height, **{
             k: v for k, v in {"lidar_topic": lidar_topic, "pose_topic": pose_topic, "imu_topic": imu_topic,
-                              "frame": frame, "intensity_max": intensity_max}.items() if v is not None}},
+                              "frame": frame, "intensity_max": intensity_max, "crs": crs}.items() if v is not None}},
     )
     with make_progress() as bars:
         tasks: dict[tuple[str, str], int] = {}

@@ -122,3 +122,29 @@ def test_formats_doc_lists_every_array():
     doc = (Path(__file__).resolve().parents[1] / "docs" / "formats.md").read_text()
     for spec in array_specs(PAPER_GRID, 10, 10, 50, 0.25):
         assert f"`{spec.name}`" in doc, spec.name
+
+
+def test_crs_override_reprojects_track_and_map(drive, tmp_path):
+    from topotraj.toolkit.ingest import IngestOptions
+
+    d, clicks = drive
+    utm32 = ShardStore(ingest_recording(d, tmp_path / "a", load_map(clicks)).store)
+    utm33 = ShardStore(ingest_recording(d, tmp_path / "b", load_map(clicks), IngestOptions(source_options={"crs": "EPSG:32633"})).store)
+    assert utm32.attrs["crs"] == "EPSG:32632" and utm33.attrs["crs"] == "EPSG:32633"
+    # zone 33 is far from this drive (8.4°E): its scale (≈ 1.004) moves a few near-tie keyframes
+    assert abs(len(utm32) - len(utm33)) <= 2
+    # but ego-frame labels do not depend on the projection: grid convergence (≈ 5° here) is applied
+    np.testing.assert_allclose(utm33.read("future")[:5], utm32.read("future")[:5], atol=0.1)
+
+
+def test_scans_without_any_pose_say_so(tmp_path):
+    from conftest import make_lidar_drive
+
+    drive, clicks = make_lidar_drive(tmp_path / "rec", length_m=200)
+    # renumber the scans so none shares a frame number with an OXTS packet
+    velo = drive / "velodyne_points" / "data"
+    for p in sorted(velo.glob("*.bin"), reverse=True):
+        p.rename(velo / f"{int(p.stem) + 100000:010d}.bin")
+    with pytest.raises(StoreError, match="only 0 scans with a pose"):
+        ingest_recording(drive, tmp_path / "s", load_map(clicks))
+    assert not list((tmp_path / "s").glob("*.zarr*")) if (tmp_path / "s").exists() else True

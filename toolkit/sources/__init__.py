@@ -25,9 +25,9 @@ def open_recording(path: Path | str, **options) -> Recording:
     if not p.exists():
         raise SourceError(f"{p} does not exist")
     if looks_like_kitti_drive(p):
-        return KittiRawDrive(p, **{k: v for k, v in options.items() if k in ("use_calib", "sensor_height_m")})  # reflectance is [0, 1]
+        return KittiRawDrive(p, **{k: v for k, v in options.items() if k in ("use_calib", "sensor_height_m", "crs")})
     if looks_like_reference_csv(p):
-        return ReferenceKeyframeCsv(p)
+        return ReferenceKeyframeCsv(p, crs=options.get("crs"))
     if p.suffix.lower() in ROS_SUFFIXES or (p.is_dir() and (p / "metadata.yaml").is_file()):
         try:
             from .ros.reader import RosRecording

@@ -33,8 +33,9 @@ def _parse_time_ns(text: str, path: Path, line: int) -> int:
 class ReferenceKeyframeCsv:
     """A reference ``kitti_XX.csv`` as a pose-only recording."""
 
-    def __init__(self, path: Path | str):
+    def __init__(self, path: Path | str, crs: str | None = None):
         self.path = Path(path)
+        self.crs = crs
         self.info = SourceInfo(name=self.path.stem, kind="reference-keyframe-csv")
 
     @property
@@ -61,7 +62,7 @@ class ReferenceKeyframeCsv:
         lat = np.array([r[1] for r in rows])
         lon = np.array([r[2] for r in rows])
         alt = np.array([r[3] for r in rows])
-        crs = utm_crs_for(lat, lon)
+        crs = self.crs or utm_crs_for(lat, lon)
         xy = wgs84_to_utm(lat, lon, crs)
         self.info.files = [{"path": self.path.name, "sha256": sha256_file(self.path)}]
         self.info.notes.update(heading="track (the file has no yaw)", timestamps="UNIX + 28800 s = local time read as UTC, ns")

@@ -89,9 +89,12 @@ class KittiRawDrive:
             next to the drive or in its date folder). Without it the Velodyne is assumed at the IMU
             position with axes aligned (the reference's behaviour), and the metadata says so.
         sensor_height_m: height of the Velodyne above the ground; z is shifted so the ground is ≈ 0.
+        crs: projected CRS for the poses (e.g. "EPSG:32632"); default: the UTM zone of the data.
     """
 
-    def __init__(self, path: Path | str, use_calib: bool = True, sensor_height_m: float = DEFAULT_SENSOR_HEIGHT_M):
+    def __init__(
+        self, path: Path | str, use_calib: bool = True, sensor_height_m: float = DEFAULT_SENSOR_HEIGHT_M, crs: str | None = None
+    ):
         self.path = Path(path)
         self.oxts_dir = self.path / "oxts"
         if not (self.oxts_dir / "data").is_dir():
@@ -100,6 +103,7 @@ class KittiRawDrive:
             )
         self.velo_dir = self.path / "velodyne_points"
         self.sensor_height_m = float(sensor_height_m)
+        self.crs = crs
         self._calib_path = self._find_calib("calib_imu_to_velo.txt") if use_calib else None
         self.info = SourceInfo(name=self.path.name, kind="kitti-raw")
         self._track: PoseTrack | None = None
@@ -148,7 +152,7 @@ class KittiRawDrive:
             raise SourceError(f"{ts_path}: no OXTS frame has a timestamp; the drive has no usable poses")
         p = packets[sel]
         lat, lon = p[:, 0], p[:, 1]
-        crs = utm_crs_for(lat, lon)
+        crs = self.crs or utm_crs_for(lat, lon)
         xy = wgs84_to_utm(lat, lon, crs)
         # INS yaw is measured from true east; UTM grid east differs by the meridian convergence.
         gamma = meridian_convergence(lat, lon, crs)
