@@ -44,7 +44,7 @@ def make(root: Path, frames: int, n: int) -> tuple[list[Path], list[Path], list[
 
         track: PoseTrack = KittiRawDrive(drive).pose_track()
         velo = drive / "velodyne_points" / "data"
-        velo.mkdir(parents=True)
+        velo.mkdir(parents=True, exist_ok=True)
         for k in range(len(track)):
             scans[k % len(scans)].tofile(velo / f"{k:010d}.bin")
         mcap = write_mcap(root / f"r{i}" / f"drive{i}.mcap", track,

@@ -35,7 +35,7 @@ def make_lidar_drive(root: Path, length_m: float = 400.0, seed: int = 5, points:
     drive, clicks = write_plain_drive(root, seed=seed, length_m=length_m, drive=drive)
     rng = np.random.default_rng(seed)
     n = len(list((drive / "oxts" / "data").glob("*.txt")))
-    (drive / "velodyne_points" / "data").mkdir(parents=True)
+    (drive / "velodyne_points" / "data").mkdir(parents=True, exist_ok=True)
     for i in range(n):
         pts = rng.uniform([-40, -40, -3.5, 0], [40, 40, 2, 1], size=(points, 4)).astype("<f4")
         pts.tofile(drive / "velodyne_points" / "data" / f"{i:010d}.bin")

@@ -2,7 +2,8 @@
 
 No world and no LiDAR: a smooth road of straights and curves in UTM zone 32N near Karlsruhe, driven
 at a varying speed with 10 Hz poses (including a stop), written as a KITTI raw OXTS drive, plus the
-sparse, noisy clicks a person would place along it (reference ``*_hmi.csv`` layout).
+sparse, noisy clicks a person would place along it (reference ``*_hmi.csv`` layout). The LiDAR worlds
+of :mod:`topotraj.toolkit.synth.world` build on the same idea with a scene around the road.
 """
 
 from __future__ import annotations
@@ -12,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from ..geo import densify, interpolate_at, track_heading, utm_to_wgs84, arc_length
-from ..sources.kitti import write_oxts
 from ..track import PoseTrack
+from .kitti_writer import write_kitti_drive
 
 CRS = "EPSG:32632"
 ORIGIN = np.array([456_000.0, 5_427_000.0])  # near KITTI's Karlsruhe, zone 32N
@@ -93,7 +94,7 @@ def write_plain_drive(out_dir: Path | str, seed: int = 0, length_m: float = 900.
     out_dir = Path(out_dir)
     centre = road_centreline(rng, length_m)
     track = drive_along(centre, rng)
-    folder = write_oxts(out_dir / "2011_09_30" / f"2011_09_30_drive_{drive:04d}_sync", track)
+    folder = write_kitti_drive(out_dir, track, drive=drive)
     clicks = densify(clicks_along(centre, rng), 2.0)
     latlon = utm_to_wgs84(clicks, CRS)
     csv_path = out_dir / "plain_drive_hmi.csv"
