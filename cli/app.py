@@ -19,6 +19,7 @@ from topotraj.cli.demo import demo_command  # noqa: E402
 from topotraj.cli.evaluate import eval_command  # noqa: E402
 from topotraj.cli.ingest import ingest_command, label_command  # noqa: E402
 from topotraj.cli.inspect_cmd import inspect_command  # noqa: E402
+from topotraj.cli.synth import synth_app  # noqa: E402
 
 app.command("build-map")(build_map_command)
 app.command("ingest")(ingest_command)
@@ -26,6 +27,7 @@ app.command("label")(label_command)
 app.command("eval")(eval_command)
 app.command("inspect")(inspect_command)
 app.command("demo")(demo_command)
+app.add_typer(synth_app, name="synth")
 
 
 def main() -> None:

@@ -16,7 +16,7 @@ from ..labels.keyframes import select_keyframes
 from ..track import PoseTrack
 from .clicker import clicks_for_world, write_geojson, write_hmi_csv, write_kml
 from .kitti_writer import KittiCalibration, write_kitti_drive
-from .lidar import KITTI_RIG, RURAL_RIG, LidarSimulator, SensorRig
+from .lidar import KITTI_RIG, RURAL_RIG, LidarScan, LidarSimulator, SensorRig
 from .world import World
 
 RIGS = {"urban": KITTI_RIG, "rural": RURAL_RIG}
@@ -32,6 +32,12 @@ def select_frames(track: PoseTrack, every: int = 1, keyframes_only: bool = False
     return np.arange(0, len(track), every)
 
 
+def world_altitude(track: PoseTrack, states) -> np.ndarray:
+    """(N,) altitude in metres: the track's first altitude (115 m, Karlsruhe, if unknown) plus the world's relief."""
+    alt0 = float(track.alt_m[0]) if track.alt_m is not None and np.isfinite(track.alt_m[0]) else 115.0
+    return alt0 + (states.z_m - states.z_m[0])
+
+
 def write_synthetic_kitti(
     base_dir: Path | str,
     world: World,
@@ -41,21 +47,24 @@ def write_synthetic_kitti(
     keyframes_only: bool = False,
     drive: int = 1,
     progress: Callable[[int, int], None] | None = None,
+    on_scan: Callable[[int, LidarScan], None] | None = None,
 ) -> Path:
     """Render ``track`` through ``world`` and write a KITTI raw drive under ``base_dir``; returns its folder.
 
     Every pose gets an OXTS packet (altitude, roll and pitch from the world); only the selected frames get a
-    Velodyne scan (see :func:`select_frames`). ``progress(done, total)`` is called after each scan.
+    Velodyne scan (see :func:`select_frames`). ``progress(done, total)`` is called after each scan and
+    ``on_scan(frame, scan)`` sees each rendered scan (e.g. to keep its ring numbers for other writers).
     """
     rig = rig or RIGS[world.profile]
     states = world.vehicle_states(track)
     sim = LidarSimulator(world, rig)
     frames = select_frames(track, every, keyframes_only)
-    alt0 = float(track.alt_m[0]) if track.alt_m is not None and np.isfinite(track.alt_m[0]) else 115.0
-    alt = alt0 + (states.z_m - states.z_m[0])
+    alt = world_altitude(track, states)
 
     def scans():
         for k, (i, scan) in enumerate(sim.render_track(track, frames, states=states)):
+            if on_scan is not None:
+                on_scan(i, scan)
             if progress is not None:
                 progress(k + 1, len(frames))
             yield i, scan.points

@@ -151,8 +151,17 @@ class _Messages:
         ])
 
 
+@dataclass(frozen=True)
+class Attitude:
+    """Per-pose roll and pitch (N,) in rad for the IMU orientation, in the OXTS / pykitti convention
+    R = Rz(yaw)·Ry(pitch)·Rx(roll) (what ``World.vehicle_states`` reports). Without one the body is level."""
+
+    roll_rad: np.ndarray
+    pitch_rad: np.ndarray
+
+
 def recording_messages(
-    msgs: _Messages, track: PoseTrack, scans: Iterable[SensorScan], extrinsics: Extrinsics
+    msgs: _Messages, track: PoseTrack, scans: Iterable[SensorScan], extrinsics: Extrinsics, attitude: Attitude | None = None
 ) -> Iterator[tuple[str, int, object]]:
     """(topic, log time ns, message) in time order: /tf_static first, then GNSS + IMU per pose and the
     scans interleaved by stamp. The IMU orientation is the true-north ENU attitude (grid yaw − γ)."""
@@ -164,6 +173,8 @@ def recording_messages(
     rate = np.gradient(np.unwrap(track.yaw_rad), t / 1e9) if len(t) > 1 else np.zeros(len(t))
     alt = track.alt_m if track.alt_m is not None else np.zeros(len(t))
     yield TF_STATIC_TOPIC, int(t[0]), msgs.tf_static(int(t[0]), extrinsics)
+    roll = attitude.roll_rad if attitude is not None else np.zeros(len(t))
+    pitch = attitude.pitch_rad if attitude is not None else np.zeros(len(t))
     scan_iter = iter(scans)
     nxt = next(scan_iter, None)
     for i in range(len(t)):
@@ -171,13 +182,17 @@ def recording_messages(
             yield LIDAR_TOPIC, int(nxt.t_ns), msgs.cloud(nxt)
             nxt = next(scan_iter, None)
         yield GPS_TOPIC, int(t[i]), msgs.fix(int(t[i]), track.latlon[i, 0], track.latlon[i, 1], alt[i])
-        yield IMU_TOPIC, int(t[i]), msgs.imu(int(t[i]), _quat_from_rpy(0.0, 0.0, float(yaw_true[i])), float(rate[i]))
+        q = _quat_from_rpy(float(roll[i]), float(pitch[i]), float(yaw_true[i]))
+        yield IMU_TOPIC, int(t[i]), msgs.imu(int(t[i]), q, float(rate[i]))
     while nxt is not None:
         yield LIDAR_TOPIC, int(nxt.t_ns), msgs.cloud(nxt)
         nxt = next(scan_iter, None)
 
 
-def write_mcap(path: Path | str, track: PoseTrack, scans: Iterable[SensorScan], extrinsics: Extrinsics = Extrinsics()) -> Path:
+def write_mcap(
+    path: Path | str, track: PoseTrack, scans: Iterable[SensorScan], extrinsics: Extrinsics = Extrinsics(),
+    attitude: Attitude | None = None,
+) -> Path:
     """A ROS 2 MCAP (CDR, zstd chunks, indexed) with the kitti2bag topics."""
     from mcap.writer import CompressionType, Writer
 
@@ -190,7 +205,7 @@ def write_mcap(path: Path | str, track: PoseTrack, scans: Iterable[SensorScan], 
         w.start(profile="ros2", library="topotraj synth")
         schemas: dict[str, int] = {}
         channels: dict[str, int] = {}
-        for topic, t_ns, msg in recording_messages(msgs, track, scans, extrinsics):
+        for topic, t_ns, msg in recording_messages(msgs, track, scans, extrinsics, attitude):
             typ = msg.__msgtype__
             if typ not in schemas:
                 schemas[typ] = w.register_schema(typ, "ros2msg", TS2.generate_msgdef(typ, ros_version=2)[0].encode())
@@ -202,7 +217,10 @@ def write_mcap(path: Path | str, track: PoseTrack, scans: Iterable[SensorScan], 
     return path
 
 
-def write_bag(path: Path | str, track: PoseTrack, scans: Iterable[SensorScan], extrinsics: Extrinsics = Extrinsics()) -> Path:
+def write_bag(
+    path: Path | str, track: PoseTrack, scans: Iterable[SensorScan], extrinsics: Extrinsics = Extrinsics(),
+    attitude: Attitude | None = None,
+) -> Path:
     """A ROS1 bag (v2.0, lz4 chunks) in the kitti2bag layout, via rosbags' writer."""
     from rosbags.rosbag1 import Writer
 
@@ -216,7 +234,7 @@ def write_bag(path: Path | str, track: PoseTrack, scans: Iterable[SensorScan], e
     w.set_compression(Writer.CompressionFormat.LZ4)
     with w:
         conns: dict[str, object] = {}
-        for topic, t_ns, msg in recording_messages(msgs, track, scans, extrinsics):
+        for topic, t_ns, msg in recording_messages(msgs, track, scans, extrinsics, attitude):
             if topic not in conns:
                 conns[topic] = w.add_connection(topic, msg.__msgtype__, typestore=TS1)
             w.write(conns[topic], t_ns, TS1.serialize_ros1(msg, msg.__msgtype__))

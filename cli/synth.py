@@ -1,0 +1,77 @@
+"""``topotraj synth``: write realistic synthetic recordings and their clicked maps."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.markup import escape
+
+from topotraj.toolkit.synth.kitti_sim import write_kitti_sim
+from topotraj.toolkit.synth.synthesise import FORMATS, SynthRequest, synthesise
+
+from ._common import console, fail, user_errors
+from .progress import stage_bars
+
+synth_app = typer.Typer(
+    help="Write synthetic recordings (KITTI raw, MCAP, ROS1 bag) with a ray-cast LiDAR, plus noisy clicked maps.",
+    invoke_without_command=True,
+    no_args_is_help=False,
+)
+
+
+@synth_app.callback()
+@user_errors
+def synth_command(
+    ctx: typer.Context,
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder."),
+    fmt: str = typer.Option("kitti", "--format", help="kitti | mcap | bag | all (comma-separated also works)."),
+    env: str = typer.Option("urban", "--env", help="urban (HDL-64E, streets) | rural (Pandar64, unpaved tracks)."),
+    from_drive: Optional[Path] = typer.Option(None, "--from-drive", help="Lay the world under this recording's real pose track (e.g. a KITTI OXTS drive)."),
+    length_m: float = typer.Option(600.0, "--length-m", help="Length of the generated drive in metres (without --from-drive)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the world, drive, sensor noise and clicks: same seed, same bytes."),
+    every: int = typer.Option(1, "--every", help="Synthesise LiDAR only for every k-th frame."),
+    keyframes: bool = typer.Option(False, "--keyframes", help="Synthesise LiDAR only for the ≥ 2 m keyframes."),
+    name: str = typer.Option("synth", "--name", help="File stem of the MCAP/bag and click files."),
+) -> None:
+    """Render one recording (see also: topotraj synth kitti-sim)."""
+    if ctx.invoked_subcommand is not None:
+        return
+    if out is None:
+        fail("--out is required: the folder the recording is written to")
+    formats = FORMATS if fmt == "all" else tuple(f.strip() for f in fmt.split(",") if f.strip())
+    bad = [f for f in formats if f not in FORMATS]
+    if bad or not formats:
+        fail(f"--format {fmt!r}: choose kitti, mcap, bag or all")
+    if env not in ("urban", "rural"):
+        fail(f"--env {env!r}: choose urban or rural")
+    if every < 1:
+        fail(f"--every must be at least 1 (got {every})")
+    req = SynthRequest(out=out, formats=formats, env=env, from_drive=from_drive, length_m=length_m, seed=seed,  # type: ignore[arg-type]
+                       every=every, keyframes_only=keyframes, name=name)
+    with stage_bars("synth") as progress:
+        paths = synthesise(req, progress)
+    for key, path in paths.items():
+        console.print(f"{key:>8}: {escape(str(path))}")
+    console.print(f"next: topotraj ingest {escape(str(paths.get('kitti') or paths.get('mcap') or paths.get('bag')))} "
+                  f"--map {escape(str(paths['hmi_csv']))} -o shards/")
+
+
+@synth_app.command("kitti-sim")
+@user_errors
+def kitti_sim_command(
+    out: Path = typer.Option(..., "--out", help="Output folder (a KITTI raw root: <date>/<drive>_sync)."),
+    shared: Path = typer.Option(Path("../shared/data"), "--shared", help="Folder holding kitti-oxts/ and kitti-topometric/."),
+    sequences: str = typer.Option("00,02,05,07,08,09,10", "--sequences", help="KITTI odometry sequences to render."),
+    every: int = typer.Option(1, "--every", help="With --all-frames: every k-th frame."),
+    all_frames: bool = typer.Option(False, "--all-frames", help="Render every frame, not only the keyframes."),
+    seed: int = typer.Option(0, "--seed", help="World seed."),
+) -> None:
+    """LiDAR for the seven shared KITTI drives along their real OXTS, next to their real clicked maps."""
+    seqs = [s.strip() for s in sequences.split(",") if s.strip()]
+    with stage_bars("kitti-sim") as progress:
+        manifest = write_kitti_sim(out, shared, seqs, keyframes_only=not all_frames, every=every, seed=seed, progress=progress)
+    console.print(f"wrote {len(manifest['sequences'])} drives; manifest: {escape(str(out / 'kitti-sim.json'))}")
+    for s in manifest["sequences"]:
+        console.print(f"  {s['sequence']}: {escape(s['drive'])}  map {escape(s['map'])}  ({s['scans']} scans)")
