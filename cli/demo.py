@@ -16,7 +16,7 @@ from topotraj.toolkit.ingest import IngestOptions, ingest_recording, load_map
 from topotraj.toolkit.maps.build import build_map
 from topotraj.toolkit.maps.io import write_map
 from topotraj.toolkit.shards.store import ShardStore
-from topotraj.toolkit.synth.plain_drive import write_plain_drive
+from topotraj.toolkit.synth.synthesise import SynthRequest, synthesise
 
 from ._common import console, user_errors
 from .evaluate import _table
@@ -28,19 +28,22 @@ DEMO_MODELS = ("const-vel", "route")
 @user_errors
 def demo_command(
     out: Path = typer.Option(Path("demo-output"), "--out", help="Folder for everything the demo writes."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the generated drive and clicks."),
-    length_m: float = typer.Option(900.0, "--length-m", help="Length of the generated drive in metres."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the generated world, drive, LiDAR noise and clicks."),
+    length_m: float = typer.Option(500.0, "--length-m", help="Length of the generated drive in metres."),
 ) -> None:
-    """Generate a drive and a clicked map, then build-map → ingest → eval, writing reports and a picture."""
+    """Synthesise a LiDAR drive and its clicked map, then build-map → ingest → eval, writing reports and pictures."""
     out.mkdir(parents=True, exist_ok=True)
     console.rule("[bold]topotraj demo")
-    drive, clicks = write_plain_drive(out / "recording", seed=seed, length_m=length_m)
-    console.print(f"1. generated a KITTI raw OXTS drive [bold]{drive.name}[/] and clicks {clicks.name}")
-    map_path = write_map(build_map([clicks], spacing_m=2.0), out / "map.geojson")
+    with stage_bars("synth") as progress:
+        paths = synthesise(SynthRequest(out=out / "recording", formats=("kitti",), length_m=length_m, seed=seed,
+                                        keyframes_only=True, name="demo"), progress)
+    drive = paths["kitti"]
+    console.print(f"1. synth: a KITTI raw drive with ray-cast HDL-64E scans [bold]{drive.name}[/] and clicks {paths['hmi_csv'].name}")
+    map_path = write_map(build_map([paths["hmi_csv"]], spacing_m=2.0), out / "map.geojson")
     console.print(f"2. build-map → {map_path}")
     with stage_bars("ingest") as progress:
         res = ingest_recording(drive, out / "shards", load_map(map_path), IngestOptions(overwrite=True), progress)
-    console.print(f"3. ingest → {res.store} ({res.samples} samples)")
+    console.print(f"3. ingest → {res.store} ({res.samples} samples with LiDAR BEV)")
     store = ShardStore(res.store)
     config = EvalConfig(levels_m=(0.0, 1.0), repeats=3, variant="paper", seed=seed)
     for model in DEMO_MODELS:
@@ -50,7 +53,8 @@ def demo_command(
         write_rows_csv([result], out / f"report-{model}.csv")
         console.print(_table(f"4. eval {model} — {rep['samples']} samples, metric paper", rep["perturbation"]))
     png = write_png(out / "samples.png", _picture(store))
-    console.print(f"5. picture of six samples → {png}; reports → {out}/report-*.json")
+    console.print(f"5. BEV, route (blue), ground truth (red) and both predictions for six samples → {png}")
+    console.print(f"   reports → {out}/report-*.json; learned models come with topotraj train (next release)")
 
 
 def _picture(store: ShardStore, count: int = 6) -> np.ndarray:
@@ -67,8 +71,10 @@ def _picture(store: ShardStore, count: int = 6) -> np.ndarray:
     rows = np.array(sorted(set(spread + curvy)))
     sub = EvalBatch(past=batch.past[rows], route=batch.route[rows], route_past=batch.route_past[rows], future=batch.future[rows])
     preds = {m: predict(m, sub.past, sub.route_past, sub.route).modes[:, 0] for m in DEMO_MODELS}
+    keyframes = store.read("sample_keyframe")[rows]
     panels = [
         sample_panel(grid, sub.route[i], sub.route_past[i], sub.future[i], sub.past[i],
+                     bev=store.array("bev")[int(keyframes[i])] if store.has_bev else None,
                      predictions={m: preds[m][i] for m in DEMO_MODELS}, title=f"sample {r}")
         for i, r in enumerate(rows)
     ]

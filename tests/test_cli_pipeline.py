@@ -58,10 +58,10 @@ def test_ingest_reference_csv_and_inspect(tmp_path):
 
 
 def test_demo_runs_end_to_end(tmp_path):
-    out = topotraj("demo", "--out", tmp_path / "demo", "--length-m", "500").stdout
+    out = topotraj("demo", "--out", tmp_path / "demo", "--length-m", "200").stdout
     for model in ("const-vel", "route"):
         rep = json.loads((tmp_path / "demo" / f"report-{model}.json").read_text())
-        assert schema_errors("eval-report", rep) == [] and rep["samples"] > 100
+        assert schema_errors("eval-report", rep) == [] and rep["samples"] > 40
     png = (tmp_path / "demo" / "samples.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     assert "eval route" in out
