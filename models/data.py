@@ -188,9 +188,9 @@ class TrajectoryDataset(Dataset):
             if offset:
                 route, route_past = shift_route_x(route, offset), shift_route_x(route_past, offset)
             out["bev"][j] = bev
-            out["route_mask"][j] = route_mask(route_past, route, g, p.road_width_m)
-            out["traj_mask"][j] = trajectory_mask(past, future, g, p.road_width_m, p.target_scale)
-            out["heatmap"][j] = heatmaps(future, g, p.target_scale)
+            route_mask(route_past, route, g, p.road_width_m, out=out["route_mask"][j])
+            trajectory_mask(past, future, g, p.road_width_m, p.target_scale, out=out["traj_mask"][j])
+            heatmaps(future, g, p.target_scale, out=out["heatmap"][j])
             out["future"][j] = future
             out["past"][j] = past
             out["route_offset"][j] = offset

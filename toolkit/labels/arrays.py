@@ -21,10 +21,11 @@ def draw_targets(
     rm = np.zeros((n, h, w), np.uint8)
     tm = np.zeros((n, th, tw), np.uint8)
     hm = np.zeros((n, params.num_future, th, tw), np.float16)
+    scratch = np.zeros((params.num_future, th, tw), np.float32)
     for i in range(n):
-        rm[i] = route_mask(labels.route_past[i], labels.route[i], grid, params.road_width_m)
-        tm[i] = trajectory_mask(labels.past[i], labels.future[i], grid, params.road_width_m, params.target_scale)
-        hm[i] = heatmaps(labels.future[i], grid, params.target_scale)
+        route_mask(labels.route_past[i], labels.route[i], grid, params.road_width_m, out=rm[i])
+        trajectory_mask(labels.past[i], labels.future[i], grid, params.road_width_m, params.target_scale, out=tm[i])
+        hm[i] = heatmaps(labels.future[i], grid, params.target_scale, out=scratch)
         if progress is not None:
             progress(1)
     return {"route_mask": rm, "traj_mask": tm, "heatmap": hm}

@@ -7,6 +7,8 @@ trunc((ymax − y)/cell))``, then, on a down-scaled raster, ``trunc(p · scale)`
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import cv2
 import numpy as np
 
@@ -25,10 +27,19 @@ def polyline_pixels(points: np.ndarray, grid: BevGrid, scale: float = 1.0) -> np
     return np.clip(colrow, -_COORD_LIMIT, _COORD_LIMIT).astype(np.int32)
 
 
-def draw_polyline_mask(points: np.ndarray, grid: BevGrid, scale: float, thickness_px: int) -> np.ndarray:
-    """uint8 (h, w) raster at ``scale`` with the polyline ``points`` (P, 2, ego metres) drawn as 1s."""
+def draw_polyline_mask(
+    points: np.ndarray, grid: BevGrid, scale: float, thickness_px: int, out: np.ndarray | None = None
+) -> np.ndarray:
+    """uint8 (h, w) raster at ``scale`` with the polyline ``points`` (P, 2, ego metres) drawn as 1s.
+
+    ``out``: a C-contiguous uint8 (h, w) array to draw into (it is cleared first), e.g. a row of a batch.
+    """
     h, w = grid.scaled_shape(scale)
-    img = np.zeros((h, w), dtype=np.uint8)
+    if out is None:
+        img = np.zeros((h, w), dtype=np.uint8)
+    else:
+        img = out
+        img.fill(0)
     px = polyline_pixels(points, grid, scale)
     if len(px) >= 2:
         cv2.polylines(img, [px.reshape(-1, 1, 2)], isClosed=False, color=1, thickness=int(thickness_px), lineType=cv2.LINE_8)
@@ -47,16 +58,19 @@ def join_past_future(past_nearest_first: np.ndarray, future: np.ndarray) -> np.n
     return np.vstack([np.asarray(past_nearest_first)[::-1], np.asarray(future)])
 
 
-def route_mask(route_behind: np.ndarray, route_ahead: np.ndarray, grid: BevGrid, road_width_m: float = 2.0) -> np.ndarray:
+def route_mask(
+    route_behind: np.ndarray, route_ahead: np.ndarray, grid: BevGrid, road_width_m: float = 2.0, out: np.ndarray | None = None
+) -> np.ndarray:
     """Input channel 4: uint8 (H, W) route polyline (behind nearest-first, ahead near→far)."""
-    return draw_polyline_mask(join_past_future(route_behind, route_ahead), grid, 1.0, thickness_px(road_width_m, grid))
+    return draw_polyline_mask(join_past_future(route_behind, route_ahead), grid, 1.0, thickness_px(road_width_m, grid), out)
 
 
 def trajectory_mask(
-    past: np.ndarray, future: np.ndarray, grid: BevGrid, road_width_m: float = 2.0, scale: float = 0.25
+    past: np.ndarray, future: np.ndarray, grid: BevGrid, road_width_m: float = 2.0, scale: float = 0.25,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
     """Road-segmentation target: uint8 (H·scale, W·scale) past + future ground truth."""
-    return draw_polyline_mask(join_past_future(past, future), grid, scale, thickness_px(road_width_m, grid, scale))
+    return draw_polyline_mask(join_past_future(past, future), grid, scale, thickness_px(road_width_m, grid, scale), out)
 
 
 def gaussian_patch(sigma: float) -> np.ndarray:
@@ -74,17 +88,25 @@ def heatmap_sigma(grid: BevGrid, scale: float = 0.25) -> float:
     return min(h, w) / 64.0
 
 
-def heatmaps(waypoints: np.ndarray, grid: BevGrid, scale: float = 0.25) -> np.ndarray:
+@lru_cache(maxsize=8)
+def _patch(sigma: float) -> np.ndarray:
+    return gaussian_patch(sigma).astype(np.float32)
+
+
+def heatmaps(waypoints: np.ndarray, grid: BevGrid, scale: float = 0.25, out: np.ndarray | None = None) -> np.ndarray:
     """float32 (T, h, w): one Gaussian per waypoint (T, 2, ego metres) at ``scale``.
 
     The waypoint's cell is (trunc(u·w), trunc(v·h)) with (u, v) the normalised coordinates; the
     11 × 11 patch (peak ≈ 0.843 there) is cut at the raster border; a waypoint wholly off the raster
-    (or NaN) leaves its channel empty.
+    (or NaN) leaves its channel empty. ``out``: a float32 (T, h, w) array to fill (cleared first).
     """
     h, w = grid.scaled_shape(scale)
     sigma = heatmap_sigma(grid, scale)
-    g = gaussian_patch(sigma)
-    out = np.zeros((len(waypoints), h, w), dtype=np.float32)
+    g = _patch(sigma)
+    if out is None:
+        out = np.zeros((len(waypoints), h, w), dtype=np.float32)
+    else:
+        out.fill(0.0)
     uv = grid.normalise(np.asarray(waypoints, np.float64))
     r = 3 * sigma + 1
     for t, (u, v) in enumerate(uv):
