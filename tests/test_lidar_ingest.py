@@ -80,3 +80,26 @@ def test_truncated_bin_names_the_file(tmp_path):
     with pytest.raises(InputFormatError, match=rf"{bad.name}: size \d+ bytes is not a multiple of 16"):
         ingest_recording(drive, tmp_path / "s", load_map(clicks))
     assert not (tmp_path / "s" / f"{drive.name}.zarr").exists()
+
+
+def test_relabel_keeps_the_bev_without_reading_lidar(tmp_path, monkeypatch):
+    from topotraj.toolkit.relabel import relabel_store
+
+    drive, clicks = make_lidar_drive(tmp_path / "rec", length_m=200)
+    res = ingest_recording(drive, tmp_path / "s", load_map(clicks))
+    bev_before = ShardStore(res.store).read("bev")
+    shard = next(p for p in (res.store / "bev" / "c").rglob("*") if p.is_file())
+    inode = shard.stat().st_ino
+
+    def no_lidar(*a, **k):
+        raise AssertionError("relabelling must not read scans")
+
+    monkeypatch.setattr(KittiRawDrive, "read_scans", no_lidar)
+    n = relabel_store(res.store, load_map(clicks), include_current=False)
+    after = ShardStore(res.store)
+    assert n == len(after) and not after.attrs["label_params"]["include_current"]
+    np.testing.assert_array_equal(after.read("bev"), bev_before)
+    assert (res.store / shard.relative_to(res.store)).stat().st_ino == inode  # hard-linked, not copied
+    # a keyframe spacing that would need other scans is refused with what to do instead
+    with pytest.raises(Exception, match="rerun topotraj ingest --overwrite"):
+        relabel_store(res.store, load_map(clicks), keyframe_spacing_m=3.0)
