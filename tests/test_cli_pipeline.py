@@ -8,10 +8,10 @@ import pytest
 
 from conftest import shared_path
 from topotraj.schemas import errors as schema_errors
+from topotraj.toolkit.sources.kitti import ODOMETRY_TO_RAW
 
 PAPER_SAMPLES = {"08": 1687, "09": 652, "10": 349}
-DRIVES = {"08": "2011_09_30/2011_09_30_drive_0028_sync", "09": "2011_09_30/2011_09_30_drive_0033_sync",
-          "10": "2011_09_30/2011_09_30_drive_0034_sync"}
+DRIVES = ODOMETRY_TO_RAW
 
 
 def topotraj(*args, cwd=None, check=True):

@@ -10,17 +10,9 @@ from topotraj.toolkit.errors import InputFormatError, SourceError
 from topotraj.toolkit.labels.keyframes import select_keyframes
 from topotraj.toolkit.sources import open_recording
 from topotraj.toolkit.sources.keyframe_csv import ReferenceKeyframeCsv
-from topotraj.toolkit.sources.kitti import KittiRawDrive, format_kitti_timestamp, parse_kitti_timestamps
+from topotraj.toolkit.sources.kitti import ODOMETRY_TO_RAW, KittiRawDrive, format_kitti_timestamp, parse_kitti_timestamps
 
-SEQUENCES = {
-    "00": "2011_10_03/2011_10_03_drive_0027_sync",
-    "02": "2011_10_03/2011_10_03_drive_0034_sync",
-    "05": "2011_09_30/2011_09_30_drive_0018_sync",
-    "07": "2011_09_30/2011_09_30_drive_0027_sync",
-    "08": "2011_09_30/2011_09_30_drive_0028_sync",
-    "09": "2011_09_30/2011_09_30_drive_0033_sync",
-    "10": "2011_09_30/2011_09_30_drive_0034_sync",
-}
+SEQUENCES = ODOMETRY_TO_RAW
 
 
 def test_poses_agree_with_pykitti():

@@ -24,6 +24,18 @@ OXTS_FIELDS = (
 ).split()
 """The 30 OXTS packet fields, in file order (KITTI raw ``dataformat.txt``)."""
 
+ODOMETRY_TO_RAW = {
+    "00": "2011_10_03/2011_10_03_drive_0027_sync",
+    "02": "2011_10_03/2011_10_03_drive_0034_sync",
+    "05": "2011_09_30/2011_09_30_drive_0018_sync",
+    "07": "2011_09_30/2011_09_30_drive_0027_sync",
+    "08": "2011_09_30/2011_09_30_drive_0028_sync",
+    "09": "2011_09_30/2011_09_30_drive_0033_sync",
+    "10": "2011_09_30/2011_09_30_drive_0034_sync",
+}
+"""KITTI odometry sequence → its raw drive folder (relative to a KITTI raw root), for the sequences the paper
+uses (SPEC §9). Sequence 08 is raw frames 1100–5170 of its drive; the reference CSV covers the whole drive."""
+
 VELO_TO_EGO = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 """Rotation from a forward-left-up frame (Velodyne, IMU) to ego right-forward-up: ego x = −y, ego y = x."""
 

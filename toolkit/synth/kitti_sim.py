@@ -10,20 +10,11 @@ from typing import Callable
 
 from ..errors import SourceError
 from ..files import atomic_write_text
-from ..sources.kitti import KittiRawDrive
+from ..sources.kitti import ODOMETRY_TO_RAW, KittiRawDrive
 from .recording import write_synthetic_kitti
 from .world import world_from_track
 
-SEQUENCES = {
-    "00": "2011_10_03/2011_10_03_drive_0027_sync",
-    "02": "2011_10_03/2011_10_03_drive_0034_sync",
-    "05": "2011_09_30/2011_09_30_drive_0018_sync",
-    "07": "2011_09_30/2011_09_30_drive_0027_sync",
-    "08": "2011_09_30/2011_09_30_drive_0028_sync",
-    "09": "2011_09_30/2011_09_30_drive_0033_sync",
-    "10": "2011_09_30/2011_09_30_drive_0034_sync",
-}
-"""KITTI odometry sequence → raw drive (SPEC §9)."""
+SEQUENCES = ODOMETRY_TO_RAW  # the shared drives
 
 SPLITS = {"train": ["00", "02", "05", "07"], "test": ["08", "09", "10"]}
 
