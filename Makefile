@@ -22,8 +22,13 @@ test: setup
 demo: setup
 	$(BIN)/topotraj demo --out demo-output
 
+# The benchmarks print their figures and the machine; docs/benchmarks.md records them. Minutes, not seconds.
 bench: setup
-	$(BIN)/python -m bench.run_all
+	$(BIN)/python bench/bench_bev.py
+	$(BIN)/python bench/bench_metrics.py
+	$(BIN)/python bench/bench_synth.py
+	$(BIN)/python bench/bench_loader.py
+	$(BIN)/python bench/bench_ingest.py
 
 clean:
 	rm -rf $(VENV) demo-output .pytest_cache
