@@ -730,3 +730,226 @@ def test_real_husky_bag_gnss_imu_odometry():
     assert s["uses"]["pose"] == "/fix" and s["scan"]["count"] == 0
     assert "no sensor_msgs/PointCloud2" in s["scan"]["error"]
     assert round(s["duration_s"]) == 395
+
+
+# -- reading cost: one metadata pass; scans read where they are, once ----------------------------------
+BIG = [RNG.normal(0, 20, (65_000, 4)).astype(np.float32) for _ in range(N_FRAMES)]  # 1 MB clouds
+
+
+def big_kitti_messages(shuffle: bool = False):
+    """kitti2bag_messages(TS2) with 1 MB clouds, so that with 128 kB chunks every chunk ends with one scan
+    after the GNSS, IMU and tf messages logged before it (the layout of ``synth.ros_writers.write_mcap``).
+    ``shuffle``: written out of log-time order, two scans sharing a log time."""
+    msgs, k = [], 0
+    for topic, t_log, msg in kitti2bag_messages(TS2):
+        if topic == "/kitti/velo/pointcloud":
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            msg = xyzi_cloud(TS2, stamp, "velo_link", BIG[k])
+            k += 1
+        msgs.append((topic, t_log, msg))
+    if shuffle:
+        scans = [i for i, m in enumerate(msgs) if m[0] == "/kitti/velo/pointcloud"]
+        msgs[scans[3]] = (msgs[scans[3]][0], msgs[scans[2]][1], msgs[scans[3]][2])  # a log-time tie
+        msgs[scans[1]] = (msgs[scans[1]][0], msgs[scans[4]][1] + 7, msgs[scans[1]][2])  # logged late
+        msgs = [msgs[i] for i in np.random.default_rng(8).permutation(len(msgs))]
+    return msgs
+
+
+def write_mcap_plain(path: Path, messages, chunk_size: int, compression: str = "zstd", index: str = "all") -> Path:
+    """ROS 2 MCAP with the plain mcap writer (chunk compression and index records chosen)."""
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    index_types = {"all": IndexType.ALL, "chunk": IndexType.CHUNK}[index]
+    with path.open("wb") as f:
+        w = Writer(f, chunk_size=chunk_size, compression=getattr(CompressionType, compression.upper()),
+                   index_types=index_types)
+        w.start(profile="ros2", library="topotraj-tests")
+        ids, schemas = {}, {}
+        for topic, t_log, msg in messages:
+            typ = msg.__msgtype__
+            if typ not in schemas:
+                schemas[typ] = w.register_schema(typ, "ros2msg", TS2.generate_msgdef(typ, ros_version=2)[0].encode())
+            if topic not in ids:
+                ids[topic] = w.register_channel(topic, "cdr", schemas[typ])
+            w.add_message(ids[topic], t_log, bytes(TS2.serialize_cdr(msg, typ)), t_log)
+        w.finish()
+    return path
+
+
+@pytest.fixture(scope="module")
+def chunked_mcap(tmp_path_factory) -> Path:
+    return write_mcap_ros2(tmp_path_factory.mktemp("chunked") / "drive.mcap", big_kitti_messages(), chunk_size=1 << 17)
+
+
+@pytest.fixture
+def chunk_readers(monkeypatch):
+    """Every McapChunks made while the test runs (one per pass or scan reader), to read their stats."""
+    from topotraj.toolkit.sources.ros import mcap_chunks
+
+    made = []
+    init = mcap_chunks.McapChunks.__init__
+
+    def spy(self, *a, **kw):
+        init(self, *a, **kw)
+        made.append(self)
+
+    monkeypatch.setattr(mcap_chunks.McapChunks, "__init__", spy)
+    return made
+
+
+def generic_reading(monkeypatch):
+    """Read MCAP files only through rosbags / the mcap reader, topic by topic in log-time order, as before
+    the direct chunk path existed (the reference the direct path must match)."""
+    from topotraj.toolkit.sources.ros import backend
+
+    monkeypatch.setattr(backend.RosbagsBackend, "_mcap_chunks", lambda self: None)
+    monkeypatch.setattr(backend.McapBackend, "_mcap_chunks", lambda self: None)
+
+
+def read_everything(path: Path, **kw) -> dict:
+    rec = RosRecording(path, **kw)
+    track = rec.pose_track()
+    times = rec.scan_times_ns()
+    scans = list(rec.read_scans(np.arange(len(times))))
+    return {
+        "track": {k: getattr(track, k) for k in ("t_ns", "xy", "yaw_rad", "latlon", "alt_m", "frame_index")},
+        "meta": track.meta,
+        "times": times,
+        "frames": rec._index().frames,
+        "scans": [(s.index, s.t_ns, s.points) for s in scans],
+        "vehicle": rec.vehicle_frame(),
+        "notes": {k: v for k, v in rec.info.notes.items() if k != "format"},
+    }
+
+
+def assert_same_reading(a: dict, b: dict) -> None:
+    for k, v in a["track"].items():
+        np.testing.assert_array_equal(v, b["track"][k], err_msg=k)
+    np.testing.assert_array_equal(a["times"], b["times"])
+    assert a["meta"] == b["meta"] and a["frames"] == b["frames"] and a["vehicle"] == b["vehicle"]
+    assert [s[:2] for s in a["scans"]] == [s[:2] for s in b["scans"]]
+    for sa, sb in zip(a["scans"], b["scans"]):
+        np.testing.assert_array_equal(sa[2], sb[2])
+    assert a["notes"] == b["notes"]
+
+
+def test_indexed_mcap_metadata_is_one_pass_decompressing_each_chunk_once_in_part(chunked_mcap, chunk_readers):
+    from mcap.reader import make_reader
+
+    with chunked_mcap.open("rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) == N_FRAMES + 1  # the first chunk ends with scan 0, the others with one scan each
+    total = sum(c.uncompressed_size for c in chunks)
+
+    rec = RosRecording(chunked_mcap)
+    assert len(rec.pose_track()) == 5 and len(rec.scan_times_ns()) == N_FRAMES
+    rec.vehicle_frame()
+    assert rec._passes == 1 and len(chunk_readers) == 1
+    stats = chunk_readers[0].stats
+    assert stats["chunks_read_in_part"] <= len(chunks) and stats["chunks_read_whole"] == 0
+    assert stats["bytes_decompressed"] < total / 3  # GNSS, IMU, tf and scan headers, not most of the points
+
+    got = [s.index for block in ([0, 2], [3], [5]) for s in rec.read_scans(block)]
+    assert got == [0, 2, 3, 5]
+    assert rec._passes == 1 and len(chunk_readers) == 2  # one reader kept open across the calls
+    assert chunk_readers[1].stats["chunks_read_whole"] == 4  # exactly the chunks of the scans asked for
+    assert next(rec.read_scans([5])).index == 5 and chunk_readers[1].stats["chunks_read_whole"] == 4  # kept
+    rec.close()
+    assert rec._scan_be is None and next(rec.read_scans([1])).index == 1  # reopens after close
+
+
+def test_direct_mcap_reading_matches_reading_through_rosbags_and_mcap(chunked_mcap, tmp_path, monkeypatch):
+    shuffled = write_mcap_ros2(tmp_path / "shuffled.mcap", big_kitti_messages(shuffle=True), chunk_size=1 << 17)
+    ros1 = write_mcap_ros1(tmp_path / "ros1.mcap", ros1_mcap_messages())
+    lz4 = write_mcap_plain(tmp_path / "lz4.mcap", big_kitti_messages(), 1 << 15, "lz4")
+    plain = write_mcap_plain(tmp_path / "none.mcap", big_kitti_messages(shuffle=True), 1 << 15, "none")
+    cases = [(chunked_mcap, {}), (shuffled, {}), (shuffled, {"pose_topic": "/tf"}), (ros1, {}), (lz4, {}),
+             (plain, {"frame": "base_link"})]
+    direct = [read_everything(p, **kw) for p, kw in cases]
+    generic_reading(monkeypatch)
+    for (p, kw), got in zip(cases, direct):
+        assert_same_reading(got, read_everything(p, **kw))
+
+    # and the order is the log-time order of an independent reader (stable for equal log times)
+    with AnyReader([shuffled]) as r:
+        conns = [c for c in r.connections if c.topic == "/kitti/velo/pointcloud"]
+        stamps = [r.deserialize(raw, c.msgtype).header.stamp for c, _, raw in r.messages(conns)]
+    assert direct[1]["times"].tolist() == [s.sec * 1_000_000_000 + s.nanosec for s in stamps]
+    assert direct[1]["times"].tolist() != sorted(direct[1]["times"].tolist())  # scan 1 was logged late
+
+
+def test_bag_metadata_is_one_pass_and_scans_stream_once_across_calls(kitti_bag, monkeypatch):
+    from topotraj.toolkit.sources.ros import backend
+
+    calls, lidar_yields = [], [0]
+    messages = backend.RosbagsBackend.messages
+
+    def counting(self, topics, *a, **kw):
+        topics = list(topics)
+        calls.append(sorted(topics))
+        for raw in messages(self, topics, *a, **kw):
+            lidar_yields[0] += raw.topic == "/kitti/velo/pointcloud"
+            yield raw
+
+    monkeypatch.setattr(backend.RosbagsBackend, "messages", counting)
+    opens = [0]
+    reopen = backend.RosbagsBackend.reopen
+    monkeypatch.setattr(backend.RosbagsBackend, "reopen", lambda self: (opens.__setitem__(0, opens[0] + 1), reopen(self))[1])
+
+    rec = RosRecording(kitti_bag)
+    rec.pose_track()
+    rec.scan_times_ns()
+    rec.vehicle_frame()
+    assert len(calls) == 1 and opens[0] == 1 and rec._passes == 1
+    assert set(calls[0]) == {"/kitti/velo/pointcloud", "/kitti/oxts/gps/fix", "/kitti/oxts/imu", "/tf_static"}
+    lidar_yields[0] = 0
+    got = [s.index for block in ([0, 1], [2, 3], [4, 5]) for s in rec.read_scans(block)]
+    assert got == list(range(N_FRAMES))
+    assert len(calls) == 2 and opens[0] == 2 and lidar_yields[0] == N_FRAMES  # one forward read, each scan once
+    assert next(rec.read_scans([1])).index == 1 and len(calls) == 3  # going back starts a new read
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_ros2_bag_folder_passes(tmp_path, storage):
+    rec = RosRecording(write_ros2_bag(tmp_path / "bag", ros2_bag_messages(all_fix_lost=False), storage))
+    rec.pose_track()
+    if storage == "sqlite3":  # one query per topic: the pose does not read the clouds
+        assert rec._scan_index is None
+    else:  # one pass, and the folder's single .mcap file is read by location
+        assert rec._passes == 1 and rec._scan_index is not None and rec._scan_index.locs is not None
+    assert len(rec.scan_times_ns()) == 4
+
+
+def test_corrupt_scan_chunk_fails_its_crc_when_the_scan_is_read(tmp_path):
+    path = write_mcap_plain(tmp_path / "crc.mcap", big_kitti_messages(), 1 << 17, "none")
+    data = bytearray(path.read_bytes())
+    at = data.find(BIG[2][50_000:50_002].tobytes())  # inside scan 2's points, which the metadata pass does not read
+    assert at > 0
+    data[at] ^= 0xFF
+    path.write_bytes(bytes(data))
+    rec = RosRecording(path)
+    assert len(rec.pose_track()) == 5 and len(rec.scan_times_ns()) == N_FRAMES
+    assert next(rec.read_scans([1])).index == 1
+    with pytest.raises(SourceError, match=r"crc\.mcap: reading a /kitti/velo/pointcloud message .*fails its CRC.*corrupt"):
+        next(rec.read_scans([2]))
+
+
+def test_long_frame_id_beyond_the_header_prefix_is_read_in_full(tmp_path):
+    from topotraj.toolkit.sources.ros.backend import header_stamp
+    from topotraj.toolkit.sources.ros.mcap_chunks import HEAD_BYTES
+
+    frame = "lidar_" + "x" * 300
+    msgs = [("/points", T2 + k * DT, xyzi_cloud(TS2, T2 + k * DT + 7, frame, BIG[k][:5000])) for k in range(3)]
+    rec = RosRecording(write_mcap_plain(tmp_path / "long.mcap", msgs, 1 << 20))
+    np.testing.assert_array_equal(rec.scan_times_ns(), [T2 + k * DT + 7 for k in range(3)])
+    assert rec._index().frames == [frame] * 3 and rec._index().locs is not None
+    raw = bytes(TS2.serialize_cdr(msgs[0][2], "sensor_msgs/msg/PointCloud2"))
+    assert header_stamp(raw, "cdr") == (T2 + 7, frame)
+    with pytest.raises(IndexError):
+        header_stamp(raw[:HEAD_BYTES], "cdr")  # a prefix that cuts the frame_id is not read as a shorter name
+
+
+def test_mcap_with_chunk_index_but_no_message_indexes_is_read(tmp_path):
+    path = write_mcap_plain(tmp_path / "chunkonly.mcap", big_kitti_messages(), 1 << 17, index="chunk")
+    want = read_everything(write_mcap_plain(tmp_path / "all.mcap", big_kitti_messages(), 1 << 17))
+    assert_same_reading(read_everything(path), want)  # rosbags alone reads no message of such a file

@@ -9,6 +9,11 @@ Two implementations:
 
 Both yield messages as :class:`RawMessage` (bytes, not decoded) in log-time order where the file has an
 index, so callers can skip what they do not need without paying for deserialisation.
+
+For indexed MCAP files (either backend) :meth:`Backend.pass_messages` reads the chunks directly
+(:mod:`.mcap_chunks`): one pass in file order that decompresses each chunk at most once and, for the
+LiDAR, only as far as its header, and hands back where each scan is so that
+:meth:`Backend.read_located` can decompress exactly the chunks of the scans asked for later.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from ...errors import SourceError
+from .mcap_chunks import ChunkMessage, Location, McapChunks
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROSBAG1_MAGIC = b"#ROSBAG V2.0\n"
@@ -56,15 +62,21 @@ def header_stamp(data: bytes | memoryview, encoding: str) -> tuple[int, str]:
     ROS1: uint32 seq, uint32 sec, uint32 nsec, uint32 length + frame_id. CDR: 4-byte encapsulation
     header (byte 1 = 0 big endian, else little endian), int32 sec, uint32 nanosec, uint32 length +
     NUL-terminated frame_id. Lets scan times be listed without deserialising point data.
+
+    Raises ``struct.error`` or ``IndexError`` when ``data`` is too short for the header it announces
+    (also when ``data`` is only the first bytes of a message and its frame_id runs past them).
     """
     mv = memoryview(data)
     if encoding == "ros1":
         sec, nsec, n = struct.unpack_from("<III", mv, 4)
-        frame = bytes(mv[16 : 16 + n]).decode("utf-8", "replace")
+        end = 16 + n
     else:
         order = "<" if mv[1] & 1 else ">"  # CDR_LE = 1, PL_CDR_LE = 3, CDR2_LE = 7…; even = big endian
         sec, nsec, n = struct.unpack_from(order + "iII", mv, 4)
-        frame = bytes(mv[16 : 16 + max(0, n - 1)]).decode("utf-8", "replace")
+        end = 16 + max(0, n - 1)
+    if end > len(mv):
+        raise IndexError(f"the header's frame_id ({n} bytes) runs past the {len(mv)} bytes given")
+    frame = bytes(mv[16:end]).decode("utf-8", "replace")
     return int(sec) * 1_000_000_000 + int(nsec), frame
 
 
@@ -93,12 +105,16 @@ def sniff_format(path: Path) -> str:
     )
 
 
-def _corrupt(path: Path, topics: Iterable[str], n: int, err: BaseException) -> SourceError:
+def _corrupt(
+    path: Path, topics: Iterable[str], n: int, err: BaseException, also: Iterable[str] = ()
+) -> SourceError:
     what = ", ".join(sorted(topics)) or "all topics"
+    others = sorted(set(also) - set(topics))
+    with_others = f", in one pass with {', '.join(others)}" if others else ""
     detail = str(err).strip().rstrip(".") or type(err).__name__
     return SourceError(
-        f"{path}: reading {what} failed after {n} messages ({type(err).__name__}: {detail}); the file is "
-        "corrupt — re-export it, or for a ROS1 bag try `rosbag reindex` / `rosbag fix`"
+        f"{path}: reading {what} failed after {n} messages{with_others} ({type(err).__name__}: {detail}); the "
+        "file is corrupt — re-export it, or for a ROS1 bag try `rosbag reindex` / `rosbag fix`"
     )
 
 
@@ -120,8 +136,17 @@ class Backend:
         raise NotImplementedError
 
     def messages(
-        self, topics: Iterable[str], start_ns: int | None = None, stop_ns: int | None = None
+        self,
+        topics: Iterable[str],
+        start_ns: int | None = None,
+        stop_ns: int | None = None,
+        *,
+        blame: tuple[Iterable[str], Iterable[str]] | None = None,
     ) -> Iterator[RawMessage]:
+        """Messages on ``topics`` with ``start_ns <= log time < stop_ns``, in log-time order where indexed.
+
+        ``blame`` = (topics, others): what a corrupt-file error names, when not ``topics``.
+        """
         raise NotImplementedError
 
     def decode(self, msg: RawMessage) -> Any:
@@ -130,6 +155,72 @@ class Backend:
     def raw_encoding(self, msg: RawMessage) -> str:
         """"ros1" or "cdr": the byte layout of ``msg.data``."""
         return self.encoding
+
+    # -- one pass for several topics; reading messages back by location ------------------------
+    interleaved = True
+    """Whether topics share storage units (chunks) so that reading one topic costs as much as reading all:
+    then one pass should collect every topic needed. False for sqlite3 bags (one query per topic)."""
+    cheap_seek = True
+    """Whether :meth:`messages` with a ``start_ns`` skips to it without reading what comes before."""
+
+    def _mcap_chunks(self) -> McapChunks | None:
+        """Direct chunk access where the file is an indexed MCAP whose channels map to this backend."""
+        return None
+
+    def _chunk_ref(self, channel_id: int) -> Any:
+        raise NotImplementedError
+
+    @property
+    def pass_order(self) -> str:
+        """"log": :meth:`pass_messages` yields each topic in log-time order (as :meth:`messages`);
+        "file": in file order, which a stable sort by log time turns into the order of :meth:`messages`."""
+        return "file" if self._mcap_chunks() is not None else "log"
+
+    def pass_messages(
+        self, topics: Iterable[str], head_topics: Iterable[str] = ()
+    ) -> Iterator[tuple[RawMessage, Location | None, bool]]:
+        """One pass over ``topics`` and ``head_topics``: (message, location, partial) in :attr:`pass_order`.
+
+        For ``head_topics`` the message data may be only its first bytes (``partial``), enough for a
+        std_msgs/Header; ``location`` (None where the backend cannot seek to single messages) is what
+        :meth:`read_located` takes to read the whole message later.
+        """
+        topics, head = set(topics), set(head_topics)
+        primary = head or topics  # the topics an error names first (the LiDAR in the metadata pass)
+        chunks = self._mcap_chunks()
+        if chunks is None:
+            for raw in self.messages(topics | head, blame=(primary, topics)):
+                yield raw, None, False
+            return
+        ids = {cid for cid, ch in chunks.channels.items() if ch.topic in topics}
+        head_ids = {cid for cid, ch in chunks.channels.items() if ch.topic in head}
+        n = 0
+        it = chunks.messages(ids, head_ids)
+        while True:
+            try:
+                m: ChunkMessage = next(it)
+            except StopIteration:
+                return
+            except Exception as e:  # McapChunkError, zstd/lz4 errors, a short read
+                raise _corrupt(self.path, primary, n, e, topics) from e
+            n += 1
+            ch = chunks.channels[m.channel_id]
+            yield RawMessage(ch.topic, int(m.log_time), m.data, self._chunk_ref(m.channel_id)), m.location, m.partial
+
+    def read_located(self, loc: Location, log_ns: int) -> RawMessage:
+        """The whole message at ``loc`` (from :meth:`pass_messages` of this file)."""
+        chunks = self._mcap_chunks()
+        if chunks is None:
+            raise SourceError(f"{self.path}: messages of this {self.kind} recording cannot be read by location")
+        ch = chunks.channels[loc.channel]
+        try:
+            data = chunks.read(loc, log_ns)
+        except Exception as e:
+            raise SourceError(
+                f"{self.path}: reading a {ch.topic} message at log time {log_ns} ns failed ({type(e).__name__}: "
+                f"{str(e).strip() or 'no detail'}); the file is corrupt or changed since it was indexed — re-export it"
+            ) from e
+        return RawMessage(ch.topic, int(log_ns), data, self._chunk_ref(loc.channel))
 
     def close(self) -> None:
         pass
@@ -171,14 +262,68 @@ class RosbagsBackend(Backend):
         if self._reader.message_count:
             self.start_ns = int(self._reader.start_time)
             self.end_ns = int(self._reader.end_time) - 1
+        self.interleaved = self.kind != "rosbag2-sqlite3"
+        self._chunks: McapChunks | None | bool = False  # False: not looked at yet
+        self._refs: dict[int, Any] = {}
 
     def reopen(self) -> "RosbagsBackend":
         return RosbagsBackend(self.path, self._fmt)
 
+    def _mcap_chunks(self) -> McapChunks | None:
+        """Direct chunk access for a ROS2 ``.mcap`` file, or a ROS2 bag folder stored as one uncompressed-mode
+        ``.mcap`` file (rosbags reads a folder's files one after the other, so one file keeps its order)."""
+        if self._chunks is False:
+            self._chunks = None
+            path = None
+            if self._fmt == "mcap":
+                path = self.path
+            elif self.kind == "rosbag2-mcap":
+                mcaps = [p for p in self.files if p.suffix == ".mcap"]
+                reader = self._reader.readers[0]
+                if len(mcaps) == 1 and getattr(reader, "compression_mode", "unknown") in (None, ""):
+                    path = mcaps[0]
+            try:
+                chunks = McapChunks(path) if path is not None else None
+            except Exception:  # no chunk index (or an unreadable summary): rosbags reads it by scanning
+                chunks = None
+            if chunks is not None:
+                refs = self._connections_for(chunks)
+                if refs is not None:
+                    self._chunks, self._refs = chunks, refs
+                else:
+                    chunks.close()
+        return self._chunks or None
+
+    def _connections_for(self, chunks: McapChunks) -> dict[int, Any] | None:
+        """The rosbags connection of each MCAP channel (same id and topic in an .mcap file; in a bag folder,
+        whose connections are numbered from metadata.yaml, the one connection of that topic and type)."""
+        by_id = {c.id: c for c in self._reader.connections}
+        refs: dict[int, Any] = {}
+        for cid, ch in chunks.channels.items():
+            conn = by_id.get(cid) if self._fmt == "mcap" else None
+            if conn is None or conn.topic != ch.topic:
+                schema = chunks.schemas.get(ch.schema_id)
+                typ = normalize_msgtype(schema.name) if schema is not None else None
+                cands = [c for c in self._by_topic.get(ch.topic, []) if normalize_msgtype(c.msgtype) == typ]
+                if len(cands) != 1:
+                    return None
+                conn = cands[0]
+            refs[cid] = conn
+        return refs
+
+    def _chunk_ref(self, channel_id: int) -> Any:
+        return self._refs[channel_id]
+
     def messages(
-        self, topics: Iterable[str], start_ns: int | None = None, stop_ns: int | None = None
+        self,
+        topics: Iterable[str],
+        start_ns: int | None = None,
+        stop_ns: int | None = None,
+        *,
+        blame: tuple[Iterable[str], Iterable[str]] | None = None,
     ) -> Iterator[RawMessage]:
         topics = list(topics)
+        named, others = blame or (topics, ())
         conns = [c for t in topics for c in self._by_topic.get(t, [])]
         if not conns:
             return
@@ -190,7 +335,7 @@ class RosbagsBackend(Backend):
             except StopIteration:
                 return
             except Exception as e:  # rosbags raises ReaderError, OSError (bz2), lz4/zstd errors…
-                raise _corrupt(self.path, topics, n, e) from e
+                raise _corrupt(self.path, named, n, e, others) from e
             n += 1
             yield RawMessage(conn.topic, int(t), raw, conn)
 
@@ -207,6 +352,8 @@ class RosbagsBackend(Backend):
             ) from e
 
     def close(self) -> None:
+        if self._chunks:
+            self._chunks.close()
         try:
             self._reader.close()
         except Exception:
@@ -240,6 +387,8 @@ class McapBackend(Backend):
             self._summary = None
             self._summary_error = f"{type(e).__name__}: {e}"
         self.indexed = self._summary is not None and len(self._summary.chunk_indexes) > 0
+        self.cheap_seek = self.indexed  # without an index, every read streams from the start of the file
+        self._chunks: McapChunks | None = None
         if self._summary is not None and self._summary.statistics is not None:
             counts = self._summary.statistics.channel_message_counts
             stats = self._summary.statistics
@@ -309,10 +458,25 @@ class McapBackend(Backend):
     def reopen(self) -> "McapBackend":
         return McapBackend(self.path, allow_truncated=self.allow_truncated, catalog=self.catalog)
 
+    def _mcap_chunks(self) -> McapChunks | None:
+        if self._chunks is None and self.indexed:
+            self._chunks = McapChunks(self.path, self._summary)
+        return self._chunks
+
+    def _chunk_ref(self, channel_id: int) -> Any:
+        channel = self._summary.channels[channel_id]
+        return (self._summary.schemas.get(channel.schema_id) if channel.schema_id else None, channel)
+
     def messages(
-        self, topics: Iterable[str], start_ns: int | None = None, stop_ns: int | None = None
+        self,
+        topics: Iterable[str],
+        start_ns: int | None = None,
+        stop_ns: int | None = None,
+        *,
+        blame: tuple[Iterable[str], Iterable[str]] | None = None,
     ) -> Iterator[RawMessage]:
         topics = set(topics)
+        named, others = blame or (topics, ())
         if not topics:
             return
         if self.indexed:
@@ -336,7 +500,7 @@ class McapBackend(Backend):
             except SourceError:
                 raise
             except Exception as e:
-                raise _corrupt(self.path, topics, n, e) from e
+                raise _corrupt(self.path, named, n, e, others) from e
             n += 1
             yield RawMessage(channel.topic, int(message.log_time), message.data, (schema, channel))
 
@@ -368,6 +532,8 @@ class McapBackend(Backend):
             ) from e
 
     def close(self) -> None:
+        if self._chunks is not None:
+            self._chunks.close()
         self._f.close()
 
 

@@ -14,6 +14,15 @@ Ego frame of the scans (SPEC §2): origin at the vehicle frame (the pose's frame
 z up with ``sensor_height_m − (LiDAR height above the vehicle frame origin)`` added so that the ground is
 near z = 0 when ``sensor_height_m`` is the LiDAR's height above the ground. Everything assumed or
 repaired is written to ``info.notes``.
+
+Reading: the scan header stamps, the pose topics and /tf_static are collected in one pass over the file,
+kept on the recording (where topics share chunks, i.e. everything but sqlite3 bags; fallback pose
+sources are read in a pass of their own when they are needed). In an indexed MCAP that pass decompresses
+each chunk once and only as far as the last message it needs, the LiDAR header included, and notes where
+each scan is, so :meth:`RosRecording.read_scans` decompresses just the chunks of the scans asked for.
+Elsewhere scans are read through one open reader that moves forward across ``read_scans`` calls (an
+ingest reading its keyframes block by block streams through the file once); :meth:`RosRecording.close`
+releases it.
 """
 
 from __future__ import annotations
@@ -32,6 +41,7 @@ from ...geo import meridian_convergence, track_heading, utm_crs_for, utm_to_wgs8
 from ...track import PoseTrack
 from ..base import DEFAULT_SENSOR_HEIGHT_M, Scan, SourceInfo
 from .backend import Backend, RawMessage, TopicInfo, header_stamp, open_backend
+from .mcap_chunks import Location
 from .pointcloud2 import INTENSITY_NAMES, IntensitySpec, cloud_fields, guess_intensity, pointcloud2_to_xyzi
 from .transforms import DynamicEdge, TfGraph, make_transform, quat_to_matrix
 
@@ -77,6 +87,19 @@ def _order(t_ns: np.ndarray) -> tuple[np.ndarray, int, int]:
     return order[first], backwards, int(np.count_nonzero(~first))
 
 
+def _log_order(log_ns: list[int]) -> np.ndarray | None:
+    """Stable order by log time of messages listed in file order; None where they already are in it."""
+    a = np.asarray(log_ns, dtype=np.int64)
+    if len(a) < 2 or bool(np.all(np.diff(a) >= 0)):
+        return None
+    return np.argsort(a, kind="stable")
+
+
+def _in_log_order(log_ns: list[int], rows: list) -> list:
+    order = _log_order(log_ns)
+    return rows if order is None else [rows[k] for k in order]
+
+
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     with path.open("rb") as f:
@@ -89,11 +112,58 @@ class _NoPose(Exception):
     """A pose source that exists but gives no usable track (the reason is the message)."""
 
 
+SEEK_GAP = 64
+"""Scans a forward-moving reader skips by reading through them; a later scan is sought by log time."""
+
+
 @dataclass
 class _ScanIndex:
     log_ns: np.ndarray  # (S,) log time of each scan message, in reading order
     t_ns: np.ndarray  # (S,) header stamp, log time where the stamp is zero
     frames: list[str]  # cloud frame_id per scan
+    locs: list[Location] | None = None  # where each scan's bytes are (indexed MCAP), else None
+
+    @property
+    def log_sorted(self) -> bool:
+        return len(self.log_ns) > 1 and bool(np.all(np.diff(self.log_ns) >= 0))
+
+
+@dataclass
+class _Cursor:
+    """A forward-moving read of the LiDAR topic: ``it`` yields scan ``next`` next."""
+
+    it: Iterator[RawMessage]
+    next: int
+
+
+# -- what the pass keeps of each pose-topic message (decoded once, in the pass) -------------------
+def _row_navsatfix(raw: RawMessage, m: Any) -> tuple:
+    return (_stamp_ns(m.header.stamp), raw.log_ns, _frame(m.header.frame_id), m.latitude, m.longitude,
+            m.altitude, int(m.status.status))
+
+
+def _row_imu(raw: RawMessage, m: Any) -> tuple:
+    q = m.orientation
+    return (_stamp_ns(m.header.stamp), raw.log_ns, _frame(m.header.frame_id), q.x, q.y, q.z, q.w,
+            float(m.orientation_covariance[0]))
+
+
+def _row_odometry(raw: RawMessage, m: Any) -> tuple:
+    p, q = m.pose.pose.position, m.pose.pose.orientation
+    return (_stamp_ns(m.header.stamp), raw.log_ns, _frame(m.header.frame_id), _frame(m.child_frame_id),
+            p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+
+
+def _row_tf(raw: RawMessage, m: Any) -> tuple:
+    out = []
+    for ts in m.transforms:
+        tr, q = ts.transform.translation, ts.transform.rotation
+        out.append((_stamp_ns(ts.header.stamp), _frame(ts.header.frame_id), _frame(ts.child_frame_id),
+                     tr.x, tr.y, tr.z, q.x, q.y, q.z, q.w))
+    return (raw.log_ns, out)
+
+
+_ROWS = {NAVSATFIX: _row_navsatfix, IMU: _row_imu, ODOMETRY: _row_odometry, TFMESSAGE: _row_tf}
 
 
 @dataclass
@@ -192,6 +262,10 @@ class RosRecording:
         notes["sensor_height_m"] = self.sensor_height_m
         self._pose: _PoseResult | None = None
         self._scan_index: _ScanIndex | None = None
+        self._rows: dict[str, list[tuple]] = {}  # per topic, what the pass kept of each message, reading order
+        self._passes = 0  # passes over the file for metadata (tests pin it)
+        self._scan_be: Backend | None = None  # the open reader read_scans uses, kept across calls
+        self._cursor: _Cursor | None = None
         self._graph: TfGraph | None = None
         self._dyn_graph: TfGraph | None = None
         self._extrinsics: dict[str, np.ndarray] = {}
@@ -233,7 +307,9 @@ class RosRecording:
     def read_scans(self, indices: np.ndarray | Sequence[int]) -> Iterator[Scan]:
         """Scans at ``indices`` (positions in :meth:`scan_times_ns`), decoded one at a time, in the order given.
 
-        Arguments are checked here, before the first scan is read.
+        Arguments are checked here, before the first scan is read. Sorted indices stream (one scan in
+        memory at a time); the reader stays open for the next call until :meth:`close`, so calls for
+        consecutive blocks of keyframes cost what one call for all of them costs.
         """
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
         if len(idx) == 0:
@@ -254,9 +330,23 @@ class RosRecording:
         for i in idx:
             yield got[int(i)]
 
-    # -- context manager (nothing stays open between calls) --------------------------------------
+    # -- context manager (read_scans keeps one reader open across calls; close releases it) ------
     def close(self) -> None:
-        pass
+        """Release the reader that :meth:`read_scans` keeps open; later reads open a new one."""
+        cur, self._cursor = self._cursor, None
+        be, self._scan_be = self._scan_be, None
+        if cur is not None:
+            close = getattr(cur.it, "close", None)
+            if close is not None:
+                close()
+        if be is not None:
+            be.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:
+            pass
 
     def __enter__(self) -> "RosRecording":
         return self
@@ -309,23 +399,74 @@ class RosRecording:
             f"{self.topic_listing()}; pass --lidar-topic if the cloud is on one of them"
         )
 
-    # -- decoding helpers ---------------------------------------------------------------------
-    def _decode_topic(self, topic: str) -> Iterator[tuple[RawMessage, Any]]:
+    # -- the metadata pass ------------------------------------------------------------------------
+    def _first_pass_topics(self) -> set[str]:
+        """What the first pass collects besides the scan index: /tf_static and the first pose source
+        with the IMU its heading needs."""
+        topics = {self.tf_static_topic} if self.tf_static_topic else set()
+        if self._pose_candidates:
+            kind, topic = self._pose_candidates[0]
+            topics.add(topic)
+            if kind == "navsatfix" and self.imu_topic:
+                topics.add(self.imu_topic)
+        return topics
+
+    def _collect(self, topics: set[str], lidar: bool) -> None:
+        """Read ``topics`` (into ``_rows``) and with ``lidar`` the scan index, in one pass over the file.
+
+        Where topics share chunks the pass takes everything of :meth:`_first_pass_topics` and the scan
+        index along, so that an ingest reads the file's metadata once.
+        """
+        if self._backend.interleaved:
+            topics = topics | self._first_pass_topics()
+            lidar = True
+        topics = {t for t in topics if t not in self._rows}
+        lidar = lidar and self._scan_index is None and self.has_lidar
+        if not topics and not lidar:
+            return
+        rows: dict[str, tuple[list[int], list[tuple]]] = {t: ([], []) for t in topics}
+        extract = {t: _ROWS[self.topics[t].msgtype] for t in topics}
+        logs: list[int] = []
+        stamps: list[int] = []
+        frames: list[str] = []
+        locs: list[Location | None] = []
+        lidar_topic = self.lidar_topic if lidar else None
+        self._passes += 1
         with self._open() as be:
-            for raw in be.messages([topic]):
-                yield raw, be.decode(raw)
+            for raw, loc, partial in be.pass_messages(topics, [lidar_topic] if lidar_topic else []):
+                if raw.topic == lidar_topic:
+                    try:
+                        stamp, frame = header_stamp(raw.data, be.raw_encoding(raw))
+                    except (struct.error, IndexError):
+                        m = be.decode(be.read_located(loc, raw.log_ns) if partial else raw)
+                        stamp, frame = _stamp_ns(m.header.stamp), m.header.frame_id
+                    logs.append(raw.log_ns)
+                    stamps.append(stamp)
+                    frames.append(_frame(frame))
+                    locs.append(loc)
+                else:
+                    log_list, row_list = rows[raw.topic]
+                    log_list.append(raw.log_ns)
+                    row_list.append(extract[raw.topic](raw, be.decode(raw)))
+            file_order = be.pass_order == "file"
+        for topic, (log_list, row_list) in rows.items():
+            if file_order:  # the order the per-topic log-time readers give: stable by log time
+                row_list = _in_log_order(log_list, row_list)
+            self._rows[topic] = row_list
+        if lidar:
+            order = None
+            if file_order:
+                order = _log_order(logs)
+            self._scan_index = self._make_index(logs, stamps, frames, locs, order)
 
     def _tf(self, dynamic: bool) -> TfGraph:
         """The /tf_static graph (and with ``dynamic`` the /tf time series), read once and kept."""
         if self._graph is None:
             g = TfGraph()
             if self.tf_static_topic:
-                for _, m in self._decode_topic(self.tf_static_topic):
-                    for ts in m.transforms:
-                        tr, q = ts.transform.translation, ts.transform.rotation
-                        g.static[(_frame(ts.header.frame_id), _frame(ts.child_frame_id))] = make_transform(
-                            [tr.x, tr.y, tr.z], [q.x, q.y, q.z, q.w]
-                        )
+                for _, transforms in self._topic_rows(self.tf_static_topic):
+                    for _, parent, child, tx, ty, tz, qx, qy, qz, qw in transforms:
+                        g.static[(parent, child)] = make_transform([tx, ty, tz], [qx, qy, qz, qw])
             self._graph = g
         if not dynamic:
             return self._graph
@@ -333,15 +474,11 @@ class RosRecording:
             series: dict[tuple[str, str], list[list[float]]] = {}
             zero = 0
             if self.tf_topic:
-                for raw, m in self._decode_topic(self.tf_topic):
-                    for ts in m.transforms:
-                        t = _stamp_ns(ts.header.stamp)
+                for log_ns, transforms in self._topic_rows(self.tf_topic):
+                    for t, parent, child, tx, ty, tz, qx, qy, qz, qw in transforms:
                         if t == 0:
-                            t, zero = raw.log_ns, zero + 1
-                        tr, q = ts.transform.translation, ts.transform.rotation
-                        series.setdefault((_frame(ts.header.frame_id), _frame(ts.child_frame_id)), []).append(
-                            [t, tr.x, tr.y, tr.z, q.x, q.y, q.z, q.w]
-                        )
+                            t, zero = log_ns, zero + 1
+                        series.setdefault((parent, child), []).append([t, tx, ty, tz, qx, qy, qz, qw])
             g = TfGraph(static=dict(self._graph.static))
             repaired = {}
             for edge, rows in series.items():
@@ -397,12 +534,11 @@ class RosRecording:
 
     def _gnss_track(self, topic: str) -> tuple[PoseTrack, str | None]:
         rows, frame, zero = [], None, 0
-        for i, (raw, m) in enumerate(self._decode_topic(topic)):
-            t = _stamp_ns(m.header.stamp)
+        for i, (t, log_ns, msg_frame, lat, lon, alt, status) in enumerate(self._topic_rows(topic)):
             if t == 0:
-                t, zero = raw.log_ns, zero + 1
-            frame = frame or _frame(m.header.frame_id)
-            rows.append((t, m.latitude, m.longitude, m.altitude, int(m.status.status), i))
+                t, zero = log_ns, zero + 1
+            frame = frame or msg_frame
+            rows.append((t, lat, lon, alt, status, i))
         if not rows:
             raise _NoPose("no messages")
         a = np.array(rows, dtype=np.float64)
@@ -482,11 +618,9 @@ class RosRecording:
         if self.imu_topic is None:
             return None, "track: no sensor_msgs/Imu topic"
         rows, frame = [], None
-        for raw, m in self._decode_topic(self.imu_topic):
-            t = _stamp_ns(m.header.stamp) or raw.log_ns
-            q = m.orientation
-            rows.append((t, q.x, q.y, q.z, q.w, float(m.orientation_covariance[0])))
-            frame = frame or _frame(m.header.frame_id)
+        for stamp, log_ns, msg_frame, qx, qy, qz, qw, cov0 in self._topic_rows(self.imu_topic):
+            rows.append((stamp or log_ns, qx, qy, qz, qw, cov0))
+            frame = frame or msg_frame
         if not rows:
             return None, f"track: {self.imu_topic} has no messages"
         t_imu = np.array([r[0] for r in rows], dtype=np.int64)
@@ -572,14 +706,12 @@ class RosRecording:
 
     def _odom_track(self, topic: str) -> tuple[PoseTrack, str | None]:
         rows, parent, child, zero = [], None, None, 0
-        for i, (raw, m) in enumerate(self._decode_topic(topic)):
-            t = _stamp_ns(m.header.stamp)
+        for i, (t, log_ns, msg_parent, msg_child, px, py, pz, qx, qy, qz, qw) in enumerate(self._topic_rows(topic)):
             if t == 0:
-                t, zero = raw.log_ns, zero + 1
-            p, q = m.pose.pose.position, m.pose.pose.orientation
-            rows.append((t, p.x, p.y, p.z, q.x, q.y, q.z, q.w, i))
-            parent = parent or _frame(m.header.frame_id)
-            child = child or _frame(m.child_frame_id)
+                t, zero = log_ns, zero + 1
+            rows.append((t, px, py, pz, qx, qy, qz, qw, i))
+            parent = parent or msg_parent
+            child = child or msg_child
         if not rows:
             raise _NoPose("no messages")
         t_ns = np.array([r[0] for r in rows], dtype=np.int64)
@@ -628,24 +760,30 @@ class RosRecording:
         return track, self.frame or child
 
     # -- scans --------------------------------------------------------------------------------
+    def _topic_rows(self, topic: str) -> list[tuple]:
+        """What the pass kept of each message on ``topic``, in reading order (read on first use)."""
+        if topic not in self._rows:
+            self._collect({topic}, lidar=False)
+        return self._rows[topic]
+
     def _index(self) -> _ScanIndex:
         """Log time, header stamp and frame of every scan, read from the raw header bytes (no point decoding)."""
-        if self._scan_index is not None:
-            return self._scan_index
-        logs, stamps, frames = [], [], []
-        if self.has_lidar:
-            with self._open() as be:
-                for raw in be.messages([self.lidar_topic]):
-                    try:
-                        stamp, frame = header_stamp(raw.data, be.raw_encoding(raw))
-                    except (struct.error, IndexError):
-                        m = be.decode(raw)
-                        stamp, frame = _stamp_ns(m.header.stamp), m.header.frame_id
-                    logs.append(raw.log_ns)
-                    stamps.append(stamp)
-                    frames.append(_frame(frame))
+        if self._scan_index is None:
+            if self.has_lidar:
+                self._collect(set(), lidar=True)
+            else:
+                self._scan_index = self._make_index([], [], [], [], None)
+        return self._scan_index
+
+    def _make_index(
+        self, logs: list[int], stamps: list[int], frames: list[str], locs: list, order: np.ndarray | None
+    ) -> _ScanIndex:
         log_ns = np.array(logs, dtype=np.int64)
         t_ns = np.array(stamps, dtype=np.int64)
+        if order is not None:
+            log_ns, t_ns = log_ns[order], t_ns[order]
+            frames = [frames[k] for k in order]
+            locs = [locs[k] for k in order]
         zero = t_ns == 0
         notes = self._info.notes
         if zero.any():
@@ -662,32 +800,64 @@ class RosRecording:
                 f"{back} scans are stamped earlier than the one before and {dup} share a stamp; scans keep their "
                 "message order"
             )
-        self._scan_index = _ScanIndex(log_ns, t_ns, frames)
-        return self._scan_index
+        located = bool(locs) and all(loc is not None for loc in locs)
+        return _ScanIndex(log_ns, t_ns, frames, list(locs) if located else None)
 
     def _read_sorted(self, idx: np.ndarray, index: _ScanIndex) -> Iterator[Scan]:
-        log = index.log_ns
-        start = stop = None
-        pos = 0
-        if len(log) > 1 and np.all(np.diff(log) >= 0):  # sorted: read only the log-time window asked for
-            start, stop = int(log[idx[0]]), int(log[idx[-1]]) + 1
-            pos = int(np.searchsorted(log, start, side="left"))
+        """Scans at the sorted positions ``idx``, each decoded once (repeated positions repeat the scan)."""
         k = 0
-        with self._open() as be:
-            for raw in be.messages([self.lidar_topic], start, stop):
-                if pos == idx[k]:
-                    scan = self._decode_scan(be, raw, pos, index)
-                    while k < len(idx) and idx[k] == pos:
-                        yield scan
-                        k += 1
-                    if k == len(idx):
-                        return
-                pos += 1
-        if k < len(idx):
-            raise SourceError(
-                f"{self.path}: scan {int(idx[k])} on {self.lidar_topic} could not be read back (only {pos} messages "
-                "on a second pass); the file changed or is corrupt"
-            )
+        while k < len(idx):
+            pos = int(idx[k])
+            be, raw = self._scan_message(pos, index)
+            scan = self._decode_scan(be, raw, pos, index)
+            while k < len(idx) and idx[k] == pos:
+                yield scan
+                k += 1
+
+    def _scan_message(self, pos: int, index: _ScanIndex) -> tuple[Backend, RawMessage]:
+        """The raw message of scan ``pos``: read at its location, or by moving the open reader forward."""
+        if self._scan_be is None:
+            self._scan_be = self._open()
+        be = self._scan_be
+        if index.locs is not None:
+            return be, be.read_located(index.locs[pos], int(index.log_ns[pos]))
+        cur = self._cursor
+        if cur is None or cur.next > pos or (be.cheap_seek and pos - cur.next > SEEK_GAP):
+            cur = self._seek(be, pos, index)
+        while True:
+            try:
+                raw = next(cur.it)
+            except StopIteration:
+                self._cursor = None
+                raise SourceError(
+                    f"{self.path}: scan {pos} on {self.lidar_topic} could not be read back (only {cur.next} "
+                    "messages on a second pass); the file changed or is corrupt"
+                ) from None
+            p = cur.next
+            cur.next += 1
+            if p >= len(index.log_ns) or raw.log_ns != index.log_ns[p]:
+                self._cursor = None
+                found = "more scans than" if p >= len(index.log_ns) else f"scan {p} logged at {raw.log_ns} ns, not as"
+                raise SourceError(
+                    f"{self.path}: a second pass over {self.lidar_topic} found {found} in the first pass; the file "
+                    "changed or is corrupt"
+                )
+            if p == pos:
+                return be, raw
+
+    def _seek(self, be: Backend, pos: int, index: _ScanIndex) -> _Cursor:
+        """A new forward read of the LiDAR topic that reaches scan ``pos`` first or soon."""
+        if self._cursor is not None:
+            close = getattr(self._cursor.it, "close", None)
+            if close is not None:
+                close()
+        if index.log_sorted and be.cheap_seek:  # from the scan's log time on
+            start = int(index.log_ns[pos])
+            first = int(np.searchsorted(index.log_ns, start, side="left"))
+            self._cursor = _Cursor(be.messages([self.lidar_topic], start), first)
+        else:
+            self._cursor = _Cursor(be.messages([self.lidar_topic]), 0)
+        return self._cursor
 
     def _decode_scan(self, be: Backend, raw: RawMessage, pos: int, index: _ScanIndex) -> Scan:
         msg = be.decode(raw)

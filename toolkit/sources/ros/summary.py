@@ -31,8 +31,8 @@ def summarize_recording(path: str | Path, *, decode_scan: bool = True, **options
     """
     rec = RosRecording(path, **options)
     spans: dict[str, list[int]] = {}
-    with rec._open() as be:
-        for raw in be.messages(list(rec.topics)):
+    with rec._open() as be:  # one pass; only the first bytes of each message are needed (indexed MCAP: read so)
+        for raw, _, _ in be.pass_messages((), list(rec.topics)):
             s = spans.get(raw.topic)
             if s is None:
                 spans[raw.topic] = [raw.log_ns, raw.log_ns, 1]
@@ -94,9 +94,8 @@ def summarize_recording(path: str | Path, *, decode_scan: bool = True, **options
 
 def _first_scan(rec: RosRecording) -> dict:
     """Fields and sizes of scan 0 as stored, and its point count after decoding into the ego frame."""
-    with rec._open() as be:
-        raw = next(iter(be.messages([rec.lidar_topic])))
-        msg = be.decode(raw)
+    be, raw = rec._scan_message(0, rec._index())
+    msg = be.decode(raw)
     fields = [
         {
             "name": f.name,
