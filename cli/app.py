@@ -6,7 +6,7 @@ import typer
 
 app = typer.Typer(
     name="topotraj",
-    help="LiDAR + topometric-map trajectory prediction: ingest recordings, build maps, train, evaluate.",
+    help="LiDAR + topometric-map trajectory prediction: build maps, ingest recordings, evaluate, synthesise.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
