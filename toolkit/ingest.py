@@ -318,20 +318,25 @@ class IngestFailure:
     message: str
 
 
-def _ingest_worker(args) -> IngestResult | IngestFailure:
-    """One recording in a worker process; errors come back as values so the batch goes on."""
+def _ingest_one(source, out_dir, topomap, options, sink) -> IngestResult | IngestFailure:
+    """One recording; its errors come back as values so a batch goes on. ``sink(source, stage, done,
+    total)`` receives progress: a callback in this process, or a queue's ``put`` wrapper in a worker."""
     from .errors import TopotrajError
 
-    source, out_dir, topomap, options, queue = args
-
-    def progress(stage: str, done: int, total: int) -> None:
-        if queue is not None:
-            queue.put((str(source), stage, done, total))
+    def report(stage: str, done: int, total: int) -> None:
+        if sink is not None:
+            sink(str(source), stage, done, total)
 
     try:
-        return ingest_recording(source, out_dir, topomap, options, progress)
+        return ingest_recording(source, out_dir, topomap, options, report)
     except TopotrajError as e:
         return IngestFailure(str(source), str(e))
+
+
+def _ingest_worker(args) -> IngestResult | IngestFailure:
+    """Process-pool entry point: progress events go through the manager queue."""
+    source, out_dir, topomap, options, queue = args
+    return _ingest_one(source, out_dir, topomap, options, lambda *event: queue.put(event))
 
 
 def ingest_many(
@@ -357,7 +362,7 @@ def ingest_many(
             )
         names[name] = s
     if workers <= 1 or len(sources) <= 1:
-        return [_run_with_progress(s, out_dir, m, options, progress) for s, m in zip(sources, maps)]
+        return [_ingest_one(s, out_dir, m, options, progress) for s, m in zip(sources, maps)]
     import multiprocessing as mp
     import queue as queue_mod
     from concurrent.futures import ProcessPoolExecutor, wait
@@ -378,16 +383,3 @@ def ingest_many(
                     if progress is not None:
                         progress(*event)
             return [f.result() for f in futures]
-
-
-def _run_with_progress(source, out_dir, topomap, options, progress) -> IngestResult | IngestFailure:
-    from .errors import TopotrajError
-
-    def report(stage: str, done: int, total: int) -> None:
-        if progress is not None:
-            progress(str(source), stage, done, total)
-
-    try:
-        return ingest_recording(source, out_dir, topomap, options, report)
-    except TopotrajError as e:
-        return IngestFailure(str(source), str(e))
