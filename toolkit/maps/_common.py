@@ -6,6 +6,7 @@ same bytes are hashed for provenance and parsed); :mod:`.build` picks one and pr
 
 from __future__ import annotations
 
+import json
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -58,6 +59,18 @@ def finish(points: list[tuple[float, float]], path: Path, fmt: str, what: str, m
     if not points:
         raise InputFormatError(f"{path.name} contains no {what}; export the route again or check the file")
     return Clicks(np.asarray(points, dtype=np.float64).reshape(-1, 2), fmt, meta or {})
+
+
+def parse_json(data: bytes, path: Path, remedy: str) -> object:
+    """JSON text (UTF-8, BOM allowed) → object; a decoding or syntax error names the file, where, and ``remedy``."""
+    try:
+        return json.loads(data.decode("utf-8-sig"))
+    except UnicodeDecodeError as e:
+        raise InputFormatError(f"{path.name} is not UTF-8 text (byte {e.start}); {remedy}") from None
+    except json.JSONDecodeError as e:
+        raise InputFormatError(
+            f"{path.name} is not readable JSON (line {e.lineno}, column {e.colno}: {e.msg}); {remedy}"
+        ) from None
 
 
 def parse_xml(data: bytes, path: Path, kind: str) -> ET.Element:

@@ -8,11 +8,10 @@ as annotations (start/end markers) and ignored. A topotraj map file is read the 
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from ..errors import InputFormatError
-from ._common import Clicks, check_latlon, finish, parse_number
+from ._common import Clicks, check_latlon, finish, parse_json, parse_number
 
 _WGS84_NAMES = ("CRS84", "EPSG:4326", "EPSG::4326")
 
@@ -48,15 +47,7 @@ def _position(pos, path: Path, where: str) -> tuple[float, float]:
 
 def read_geojson(path: Path, data: bytes) -> Clicks:
     """Parse a GeoJSON click file (bytes of ``path``) into WGS84 vertices in route order."""
-    try:
-        obj = json.loads(data.decode("utf-8-sig"))
-    except UnicodeDecodeError as e:
-        raise InputFormatError(f"{path.name} is not UTF-8 text (byte {e.start}); save the GeoJSON as UTF-8") from None
-    except json.JSONDecodeError as e:
-        raise InputFormatError(
-            f"{path.name} is not readable JSON (line {e.lineno}, column {e.colno}: {e.msg}); "
-            "export it again or repair the file"
-        ) from None
+    obj = parse_json(data, path, "export it again as UTF-8 GeoJSON or repair the file")
     if not isinstance(obj, dict) or not isinstance(obj.get("type"), str):
         raise InputFormatError(f"{path.name} is JSON but not GeoJSON (no top-level 'type'); export it as GeoJSON")
 

@@ -21,6 +21,7 @@ from pyproj.exceptions import CRSError
 from ..errors import InputFormatError, MapError
 from ..geo import wgs84_to_utm
 from ..version import TOOL_VERSION
+from ._common import parse_json
 from .topomap import TopoMap
 
 SCHEMA_VERSION = 1
@@ -169,13 +170,5 @@ def read_map(path: str | Path) -> TopoMap:
         raise InputFormatError(f"{path} does not exist; build a map first with topotraj build-map") from None
     except OSError as e:
         raise InputFormatError(f"{path} cannot be read ({e.strerror}); check the path and its permissions") from None
-    try:
-        doc = json.loads(data.decode("utf-8-sig"))
-    except UnicodeDecodeError:
-        raise InputFormatError(f"{path.name} is not UTF-8 text; rebuild it with topotraj build-map") from None
-    except json.JSONDecodeError as e:
-        raise InputFormatError(
-            f"{path.name} is not readable JSON (line {e.lineno}, column {e.colno}: {e.msg}); "
-            "rebuild it with topotraj build-map"
-        ) from None
+    doc = parse_json(data, path, "rebuild it with topotraj build-map")
     return map_from_geojson(doc, path.name)

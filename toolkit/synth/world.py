@@ -774,11 +774,10 @@ def _place_urban_side(b: _Builder, occ: _Occupancy, road: Road, side: int, rng: 
         while s < total - 4:
             length = rng.uniform(10.0, 30.0)
             depth = rng.uniform(10.0, 16.0)
-            if not place_box(min(s + length / 2, total - 2), line + setback + rng.uniform(0, 0.6) + depth / 2, length,
-                             depth, max(5.0, h_mean + rng.normal(0, 2.5)), Mat.FACADE if rng.random() < 0.85 else Mat.WALL,
-                             -0.5):
-                # blocked (a side street, another road): leave a gap
-                pass
+            # place_box refuses a spot blocked by a side street or another road: that leaves a gap
+            place_box(min(s + length / 2, total - 2), line + setback + rng.uniform(0, 0.6) + depth / 2, length,
+                      depth, max(5.0, h_mean + rng.normal(0, 2.5)), Mat.FACADE if rng.random() < 0.85 else Mat.WALL,
+                      -0.5)
             s += length + (rng.uniform(4.0, 12.0) if rng.random() < 0.15 else rng.uniform(0.0, 0.5))
     elif style == "garden":
         # Houses behind front gardens: hedge / fence / low wall on the property line, gates and driveways.
