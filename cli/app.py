@@ -6,7 +6,7 @@ import typer
 
 app = typer.Typer(
     name="topotraj",
-    help="LiDAR + topometric-map trajectory prediction: build maps, ingest recordings, evaluate, synthesise.",
+    help="LiDAR + topometric-map trajectory prediction: build maps, ingest recordings, train, evaluate, synthesise.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -20,10 +20,12 @@ from topotraj.cli.evaluate import eval_command  # noqa: E402
 from topotraj.cli.ingest import ingest_command, label_command  # noqa: E402
 from topotraj.cli.inspect_cmd import inspect_command  # noqa: E402
 from topotraj.cli.synth import synth_app  # noqa: E402
+from topotraj.cli.train import train_command  # noqa: E402
 
 app.command("build-map")(build_map_command)
 app.command("ingest")(ingest_command)
 app.command("label")(label_command)
+app.command("train")(train_command)
 app.command("eval")(eval_command)
 app.command("inspect")(inspect_command)
 app.command("demo")(demo_command)

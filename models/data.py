@@ -11,6 +11,7 @@ batch into float on the device — 4× less host memory traffic and a faster han
 Each item is a dict of numpy arrays (ego metres, x right, y forward):
     bev          uint8   (3, H, W)        intensity, height, density · 255
     route_mask   uint8   (H, W)           0/1, input channel 4
+    past_mask    uint8   (H, W)           0/1, optional input channel 5 (``past_channel=True``)
     traj_mask    uint8   (h, w)           0/1 road-segmentation target (h, w = H/4, W/4)
     heatmap      float32 (F, h, w)        one Gaussian per waypoint
     target_uv    float32 (F, 2)           normalised waypoint coordinates (SPEC §4)
@@ -81,14 +82,17 @@ class TrajectoryDataset(Dataset):
         seed: base seed; item ``i`` of epoch ``e`` draws from ``(seed, e, i)`` so runs repeat exactly,
             whatever the number of workers.
         cache_blocks: decoded 64-sample BEV blocks kept per process (pair with :class:`BlockShuffleSampler`).
+        past_channel: also draw the past trajectory as ``past_mask`` (a fifth input channel).
     """
 
-    def __init__(self, stores: Sequence[Path | str], augment: Augment = NO_AUGMENT, seed: int = 0, cache_blocks: int = 4):
+    def __init__(self, stores: Sequence[Path | str], augment: Augment = NO_AUGMENT, seed: int = 0, cache_blocks: int = 4,
+                 past_channel: bool = False):
         paths = [p for s in stores for p in find_stores(s)]
         if not paths:
             raise StoreError(f"no shard stores found in {', '.join(map(str, stores))}; run topotraj ingest first")
         self.handles = [_StoreHandle(p) for p in paths]
         self.augment = augment
+        self.past_channel = past_channel
         self.seed = int(seed)
         self.epoch = 0
         self.cache_blocks = cache_blocks
@@ -172,6 +176,8 @@ class TrajectoryDataset(Dataset):
             "flipped": np.zeros(n, np.bool_),
             "index": np.asarray(indices, np.int64),
         }
+        if self.past_channel:
+            out["past_mask"] = np.empty((n, h, w), np.uint8)
         for j, index in enumerate(indices):
             s, row = self.locate(int(index))
             b, r = divmod(row, SAMPLES_PER_SHARD)
@@ -188,7 +194,7 @@ class TrajectoryDataset(Dataset):
             if offset:
                 route, route_past = shift_route_x(route, offset), shift_route_x(route_past, offset)
             out["bev"][j] = bev
-            route_mask(route_past, route, g, p.road_width_m, out=out["route_mask"][j])
+            draw_inputs(out, j, route_past, route, past, g, p)
             trajectory_mask(past, future, g, p.road_width_m, p.target_scale, out=out["traj_mask"][j])
             heatmaps(future, g, p.target_scale, out=out["heatmap"][j])
             out["future"][j] = future
@@ -197,6 +203,30 @@ class TrajectoryDataset(Dataset):
             out["flipped"][j] = flip
         out["target_uv"][:] = g.normalise(out["future"])
         return out
+
+
+def draw_inputs(out: dict[str, np.ndarray], j: int, route_past: np.ndarray, route: np.ndarray, past: np.ndarray,
+                grid: BevGrid, params: LabelParams) -> None:
+    """Row ``j`` of the drawn input channels of a batch: ``route_mask`` from the (possibly shifted)
+    route and, when ``out`` has one, ``past_mask`` from the past keyframes (oldest first, ending at
+    the vehicle). The one input builder for training, evaluation and prediction."""
+    route_mask(route_past, route, grid, params.road_width_m, out=out["route_mask"][j])
+    if "past_mask" in out:
+        route_mask(past, np.zeros((1, 2)), grid, params.road_width_m, out=out["past_mask"][j])
+
+
+def input_batch(bev: np.ndarray, route_past: np.ndarray, route: np.ndarray, past: np.ndarray, grid: BevGrid,
+                params: LabelParams, past_channel: bool = False) -> dict[str, np.ndarray]:
+    """Model inputs for N samples outside training (no augmentation): ``bev`` uint8 (N, 3, H, W) as
+    stored, the route halves (N, R, 2) and past (N, P, 2) in ego metres → the arrays
+    :func:`to_model_input` takes."""
+    n, (h, w) = len(bev), grid.shape
+    out = {"bev": np.ascontiguousarray(bev), "route_mask": np.empty((n, h, w), np.uint8)}
+    if past_channel:
+        out["past_mask"] = np.empty((n, h, w), np.uint8)
+    for j in range(n):
+        draw_inputs(out, j, route_past[j], route[j], past[j], grid, params)
+    return out
 
 
 def _mirror(xy: np.ndarray) -> np.ndarray:
@@ -210,29 +240,48 @@ class BlockShuffleSampler(Sampler[int]):
 
     Every sample comes once per epoch; consecutive indices share a block, so each shard file is read
     and decoded once per epoch instead of once per sample.
+
+    Distributed (``world > 1``): every rank draws the same epoch order and takes its own contiguous
+    slice of it (blocks stay together), padded by wrapping so all ranks run the same number of steps.
+    ``skip``: leave out the first samples of this rank's order (resuming mid-epoch).
     """
 
-    def __init__(self, dataset: TrajectoryDataset, seed: int = 0):
+    def __init__(self, dataset: TrajectoryDataset, seed: int = 0, rank: int = 0, world: int = 1):
         self.dataset = dataset
         self.seed = seed
         self.epoch = 0
+        self.rank, self.world = rank, world
+        self.skip = 0
 
-    def set_epoch(self, epoch: int) -> None:
+    def set_epoch(self, epoch: int, skip: int = 0) -> None:
         self.epoch = epoch
+        self.skip = skip
         self.dataset.set_epoch(epoch)
 
-    def __len__(self) -> int:
-        return len(self.dataset)
+    @property
+    def per_rank(self) -> int:
+        return -(-len(self.dataset) // self.world)
 
-    def __iter__(self) -> Iterator[int]:
+    def __len__(self) -> int:
+        return self.per_rank - self.skip
+
+    def epoch_order(self) -> np.ndarray:
+        """All sample indices of this epoch in the order every rank agrees on."""
         rng = np.random.default_rng([self.seed, self.epoch])
         blocks = []
         for s in range(len(self.dataset.handles)):
             a, e = int(self.dataset.offsets[s]), int(self.dataset.offsets[s + 1])
             for b in range(a, e, SAMPLES_PER_SHARD):
                 blocks.append(np.arange(b, min(b + SAMPLES_PER_SHARD, e)))
-        for k in rng.permutation(len(blocks)):
-            yield from (int(i) for i in rng.permutation(blocks[k]))
+        return np.concatenate([rng.permutation(blocks[k]) for k in rng.permutation(len(blocks))]) if blocks else np.zeros(0, np.int64)
+
+    def __iter__(self) -> Iterator[int]:
+        order = self.epoch_order()
+        if self.world > 1:
+            total = self.per_rank * self.world
+            order = np.resize(order, total)  # wraps around: the last ranks repeat a few samples
+            order = order[self.rank * self.per_rank : (self.rank + 1) * self.per_rank]
+        yield from (int(i) for i in order[self.skip :])
 
 
 def collate(batch: dict[str, np.ndarray] | list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
@@ -244,7 +293,10 @@ def collate(batch: dict[str, np.ndarray] | list[dict[str, np.ndarray]]) -> dict[
 
 
 def to_model_input(batch: dict[str, torch.Tensor], device: torch.device | str = "cpu") -> torch.Tensor:
-    """(B, 4, H, W) float32 on ``device``: BEV / 255 ⊕ route mask (conversion happens on the device)."""
+    """(B, 4, H, W) float32 on ``device``: BEV / 255 ⊕ route mask (⊕ past mask when the batch has one:
+    (B, 5, H, W)); the conversion happens on the device."""
     bev = batch["bev"].to(device, non_blocking=True)
-    route = batch["route_mask"].to(device, non_blocking=True)
-    return torch.cat([bev.float().div_(255.0), route.unsqueeze(1).float()], dim=1)
+    planes = [bev.float().div_(255.0), batch["route_mask"].to(device, non_blocking=True).unsqueeze(1).float()]
+    if "past_mask" in batch:
+        planes.append(batch["past_mask"].to(device, non_blocking=True).unsqueeze(1).float())
+    return torch.cat(planes, dim=1)

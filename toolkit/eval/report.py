@@ -27,8 +27,10 @@ def _perturbation(results: list[RecordingResult], config: EvalConfig) -> list[di
     return out
 
 
-def build_report(model: str, data: str, results: list[RecordingResult], config: EvalConfig) -> dict:
-    """The report dict. ``metrics`` are at the unperturbed level (or the first level given)."""
+def build_report(model: str, data: str, results: list[RecordingResult], config: EvalConfig,
+                 model_run: dict | None = None) -> dict:
+    """The report dict. ``metrics`` are at the unperturbed level (or the first level given).
+    ``model_run``: for a trained model, its run folder, checkpoint, epoch, config and data hashes."""
     perturbation = _perturbation(results, config)
     base = next((p for p in perturbation if p["offset_m"] == 0.0), perturbation[0] if perturbation else None)
     recordings = []
@@ -38,7 +40,7 @@ def build_report(model: str, data: str, results: list[RecordingResult], config: 
             mean, std = mean_std(reps)
             levels.append({"offset_m": float(level), "repeats": len(reps), "mean": mean, "std": std})
         recordings.append({"name": r.name, "samples": r.samples, "perturbation": levels})
-    return {
+    report = {
         "kind": "topotraj-eval-report",
         "schema_version": REPORT_SCHEMA_VERSION,
         "tool_version": TOOL_VERSION,
@@ -53,6 +55,9 @@ def build_report(model: str, data: str, results: list[RecordingResult], config: 
         "perturbation": perturbation,
         "recordings": recordings,
     }
+    if model_run is not None:
+        report["model_run"] = model_run
+    return report
 
 
 def write_report(report: dict, path: Path | str) -> Path:

@@ -1,0 +1,76 @@
+"""``topotraj train``: train a model of the zoo on shard stores (resumable; torchrun for several processes)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from topotraj.models.config import MODEL_NAMES, PROFILES, load_config
+
+from ._common import console, err_console, user_errors
+
+
+@user_errors
+def train_command(
+    data: List[Path] = typer.Option(..., "--data", help="Training stores or folders of stores (repeatable)."),
+    out: Path = typer.Option(..., "--out", help="Run folder: config, run.json, log.csv, checkpoints/."),
+    val: Optional[List[Path]] = typer.Option(None, "--val", help="Validation stores or folders (repeatable); best.pt tracks their FDE."),
+    config: str = typer.Option("lite", "--config", help=f"A shipped profile ({' | '.join(PROFILES)}) or a TOML file."),
+    model: Optional[str] = typer.Option(None, "--model", help=f"Model name: {' | '.join(MODEL_NAMES)} (default: the config's, topotraj)."),
+    epochs: Optional[int] = typer.Option(None, "--epochs", help="Epochs of the schedule (overrides train.epochs)."),
+    until: Optional[int] = typer.Option(None, "--until", help="Stop after this epoch; --resume later continues the same schedule."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Seed of initialisation, sampling and augmentation (train.seed)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from checkpoints/last.pt."),
+    overrides: Optional[List[str]] = typer.Option(None, "--set", help="Override a config value: section.key=value (repeatable)."),
+    device: str = typer.Option("cpu", "--device", help="cpu | cuda (| cuda:N)."),
+) -> None:
+    """Train a model on labelled LiDAR stores; every epoch writes checkpoints/last.pt (and best.pt)."""
+    from topotraj.models.training.run import TrainRequest, train
+
+    sets = list(overrides or [])
+    if model:
+        sets.append(f"model.name={model}")
+    if epochs is not None:
+        sets.append(f"train.epochs={epochs}")
+    if seed is not None:
+        sets.append(f"train.seed={seed}")
+    cfg = load_config(config, sets)
+    main = int(os.environ.get("RANK", "0")) == 0
+    req = TrainRequest(data=list(data), out=out, cfg=cfg, val=list(val or []), resume=resume, device=device, until_epoch=until)
+    bars = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                    TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, transient=False, disable=not main)
+    task: dict[str, int] = {}
+    epoch_no = [0]
+
+    def on_step(done: int, total: int, info: dict[str, float]) -> None:
+        if "t" not in task:
+            epoch_no[0] += 1
+            task["t"] = bars.add_task(f"epoch {epoch_no[0]}", total=total, info="")
+        bars.update(task["t"], completed=done, info=f"loss {info['loss']:.4f} · {info['samples_per_s']:.0f} samples/s")
+
+    def on_epoch(epoch: int, row: dict[str, float]) -> None:
+        task.pop("t", None)
+        epoch_no[0] = epoch
+        val_txt = "".join(f" · {k[4:]} {row[k]:.3f}" for k in ("val_FDE", "val_minADE_1", "val_HitRate_1") if k in row)
+        bars.console.print(f"epoch {epoch}/{cfg.train.epochs}: loss {row['loss']:.4f}{val_txt} · "
+                           f"{row['samples_per_s']:.0f} samples/s · {row['seconds']:.0f} s")
+
+    def on_note(text: str) -> None:
+        bars.console.print(text)
+
+    if main:
+        console.print(f"train {cfg.model.name} ({cfg.profile} profile) → {out}")
+    with bars:
+        if resume:
+            from topotraj.models.training.checkpoint import checkpoint_dir, load_checkpoint
+
+            if (checkpoint_dir(out) / "last.pt").exists():
+                epoch_no[0] = int(load_checkpoint(checkpoint_dir(out) / "last.pt")["epoch"])
+        res = train(req, on_step, on_epoch, on_note)
+    if main:
+        best = f"best val FDE {res.best_fde:.3f} m" if res.best_fde is not None else "no --val: best.pt = lowest training loss"
+        console.print(f"done: {res.epochs_done} epochs in {out} ({best}); evaluate with: topotraj eval --model {out} --data STORES")

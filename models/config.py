@@ -1,0 +1,223 @@
+"""Training configuration: typed sections loaded from TOML and checked against ``schemas/train-config``.
+
+    cfg = load_config("lite", overrides=["train.epochs=5", "model.name=mtp"])
+
+A name is a shipped profile (``models/configs/<name>.toml``: ``paper``, ``lite``); anything else is a
+path. ``--set section.key=value`` overrides take TOML values (``[1, 2]``, ``true``, ``"text"``; a bare
+word is a string). Grid and label parameters are *not* configured here: they come from the stores
+(an optional ``[grid]`` table only states what the config expects, and is checked against the data).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import asdict, dataclass, field, fields, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any, Sequence
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+from topotraj.schemas import errors as schema_errors
+from topotraj.toolkit.errors import ConfigError
+from topotraj.toolkit.grid import BevGrid
+
+PROFILES = ("paper", "lite")
+
+MODEL_NAMES = ("topotraj", "heatmap-only", "topotraj-t0", "topotraj-t1", "topotraj-t2", "topotraj-t3",
+               "mtp", "multipath", "covernet")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture (SPEC §5–6). Widths are channels; the defaults are the paper's."""
+
+    name: str = "topotraj"
+    past_channel: bool = False  # beyond the paper: the past trajectory as a 5th input channel
+    stem_channels: int = 32
+    stem_stride: int = 1
+    blocks: tuple[int, ...] = (3, 6, 6, 3)
+    planes: tuple[int, ...] = (24, 48, 64, 96)
+    fpn_channels: tuple[int, ...] = (196, 128, 96)
+    trunk_depth: int = 4
+    trunk_relu: bool = False
+    token_hidden: tuple[int, ...] = (256, 128)
+    d_model: int = 64
+    heads: int = 8
+    ff: int = 128
+    dropout: float = 0.1
+    encoder_layers: int = 6
+    decoder_layers: int = 6
+    regression_widths: tuple[int, ...] = (512, 1024)
+    fc_hidden: int = 4096
+    modes: int = 3
+    mtp_angle_deg: float = 5.0
+    multipath_loss: str = "mtp"  # "mtp": the reference (MTP loss on anchor + offset); "gmm": nearest anchor + Gaussian NLL
+    covernet_epsilon_m: float = 0.5
+    covernet_trajset: str = ""  # a .npy (S, T, 2) to load instead of building the set from the training GT
+    covernet_top: int = 5
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """SPEC §7 schedule: one-cycle Adam (decoupled weight decay), β1 cycling, gradient clipping."""
+
+    batch_size: int = 64
+    epochs: int = 120
+    lr: float = 3e-3
+    div_factor: float = 10.0
+    final_div_factor: float = 1e4  # final lr = lr / div_factor / final_div_factor = peak / 1e5
+    pct_start: float = 0.4
+    beta1_max: float = 0.95
+    beta1_min: float = 0.85
+    beta2: float = 0.999
+    weight_decay: float = 0.01
+    grad_clip: float = 10.0
+    seed: int = 0
+    workers: int = 0
+    amp: str = "auto"  # auto (bf16 on CUDA, off on CPU) | bf16 | fp16 | off
+    channels_last: str = "auto"  # auto (on CUDA) | on | off
+    threads: int = 0  # torch intra-op threads; 0 leaves torch's default
+    val_metric: str = "paper"
+    val_batch_size: int = 64
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    flip_p: float = 0.5
+    route_shift_m: float = 1.5625  # the reference's ±0.25 "m" that its unit slip made ±1.5625 m (SPEC §7)
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    heatmap: float = 1.0
+    waypoint: float = 1.0
+    road: float = 1.0
+    classification: float = 1.0
+    regression: float = 1.0
+
+
+@dataclass(frozen=True)
+class Config:
+    profile: str = "paper"
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    grid: dict[str, float] | None = None  # what the config expects of the stores' grid, if stated
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        if d["grid"] is None:
+            del d["grid"]
+        return _lists(d)
+
+    def with_model(self, name: str) -> "Config":
+        return replace(self, model=replace(self.model, name=name))
+
+
+_SECTIONS = {"model": ModelConfig, "train": TrainConfig, "augment": AugmentConfig, "loss": LossConfig}
+
+
+def _lists(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _lists(v) for k, v in obj.items()}
+    if isinstance(obj, (tuple, list)):
+        return [_lists(v) for v in obj]
+    return obj
+
+
+def profile_path(name: str) -> Path:
+    return Path(str(resources.files("topotraj.models").joinpath("configs", f"{name}.toml")))
+
+
+def _read_toml(path: Path) -> dict:
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config {path} does not exist; pass a shipped profile ({', '.join(PROFILES)}) or a TOML file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"config {path} is not valid TOML: {e}") from None
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare word: a string
+
+
+def apply_overrides(doc: dict, overrides: Sequence[str]) -> dict:
+    """``section.key=value`` strings applied to a config document (a copy)."""
+    doc = json.loads(json.dumps(doc))
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        parts = key.strip().split(".")
+        if not sep or len(parts) != 2 or not all(parts):
+            raise ConfigError(f"--set {item!r}: write section.key=value, e.g. --set train.epochs=20")
+        doc.setdefault(parts[0], {})
+        if not isinstance(doc[parts[0]], dict):
+            raise ConfigError(f"--set {item!r}: {parts[0]} is not a section")
+        doc[parts[0]][parts[1]] = _parse_value(value.strip())
+    return doc
+
+
+def config_from_dict(doc: dict, where: str) -> Config:
+    """Validate ``doc`` against the schema and build the typed config; one line naming the key otherwise."""
+    problems = schema_errors("train-config", doc)
+    if problems:
+        raise ConfigError(f"{where}: {problems[0].replace('/', '.', 1)}" + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""))
+    kwargs: dict[str, Any] = {"profile": doc.get("profile", "custom")}
+    for section, cls in _SECTIONS.items():
+        values = dict(doc.get(section, {}))
+        for f in fields(cls):
+            if f.name in values and isinstance(values[f.name], list):
+                values[f.name] = tuple(values[f.name])
+        kwargs[section] = cls(**values)
+    if "grid" in doc:
+        kwargs["grid"] = dict(doc["grid"])
+    return Config(**kwargs)
+
+
+def load_config(name_or_path: str | Path = "lite", overrides: Sequence[str] = ()) -> Config:
+    """A shipped profile by name, or a TOML file, with ``--set`` overrides applied; validated."""
+    text = str(name_or_path)
+    path = profile_path(text) if text in PROFILES else Path(text)
+    doc = _read_toml(path)
+    doc = apply_overrides(doc, overrides)
+    return config_from_dict(doc, f"config {text}" + (" with --set " + " ".join(overrides) if overrides else ""))
+
+
+def check_grid(cfg: Config, grid: BevGrid, where: str) -> None:
+    """Refuse a config that states a grid other than the data's, naming the numbers that differ."""
+    if not cfg.grid:
+        return
+    data = grid.to_dict()
+    diff = [f"{k} {v} (config) vs {data[k]} ({where})" for k, v in cfg.grid.items() if k in data and float(v) != float(data[k])]
+    if diff:
+        raise ConfigError(f"the config's grid does not match {where}: {', '.join(diff)}; ingest with that grid or drop [grid] from the config")
+
+
+def dumps_toml(doc: dict) -> str:
+    """A config document as TOML (flat scalars and lists in one level of tables: all a config holds)."""
+
+    def val(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+    lines = [f"{k} = {val(v)}" for k, v in doc.items() if not isinstance(v, dict)]
+    for k, v in doc.items():
+        if isinstance(v, dict):
+            lines += ["", f"[{k}]"] + [f"{kk} = {val(vv)}" for kk, vv in v.items()]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,123 @@
+"""Trained models as predictors: ``load_model(run_dir)`` and a ``LearnedPredictor`` that eval and
+predict call like the non-learned ones (EvalBatch → Prediction).
+
+Inputs are drawn by :func:`topotraj.models.data.input_batch` — the same builder training uses — so a
+perturbed route in evaluation is redrawn exactly as the training loader draws it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from topotraj.models.config import Config, config_from_dict
+from topotraj.models.data import input_batch, to_model_input
+from topotraj.models.training.checkpoint import check_grid, load_checkpoint, resolve_checkpoint
+from topotraj.models.zoo import build_model
+from topotraj.toolkit.errors import StoreError
+from topotraj.toolkit.eval.evaluate import EvalBatch
+from topotraj.toolkit.eval.prediction import Prediction
+from topotraj.toolkit.grid import BevGrid
+from topotraj.toolkit.labels.samples import LabelParams
+from topotraj.toolkit.shards.store import ShardStore
+
+
+@dataclass
+class LoadedModel:
+    """A model rebuilt from its checkpoint, in eval mode, with what it was trained on."""
+
+    model: nn.Module
+    cfg: Config
+    grid: BevGrid
+    params: LabelParams
+    checkpoint: Path
+    epoch: int
+
+    @property
+    def name(self) -> str:
+        return self.cfg.model.name
+
+
+def load_model(path: Path | str, device: str | torch.device = "cpu") -> LoadedModel:
+    """A run folder (its best checkpoint) or a checkpoint file → the model on ``device``."""
+    ckpt_path = resolve_checkpoint(Path(path))
+    state = load_checkpoint(ckpt_path)
+    cfg = config_from_dict(state["config"], f"the config stored in {ckpt_path}")
+    grid, params = BevGrid.from_dict(state["grid"]), LabelParams.from_dict(state["label_params"])
+    buffers = {k: v.numpy() for k, v in state.get("buffers", {}).items()}
+    model, _ = build_model(cfg, grid, params, buffers)
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as e:
+        raise StoreError(f"{ckpt_path}: the weights do not fit model {cfg.model.name} as configured ({str(e).splitlines()[0][:160]})") from None
+    model.to(device).eval()
+    return LoadedModel(model, cfg, grid, params, ckpt_path, int(state.get("epoch", 0)))
+
+
+class LearnedPredictor:
+    """EvalBatch → Prediction for a torch model; batched, no gradients, BEV read from the batch's store.
+
+    Args:
+        model: a zoo model (``forward`` + ``modes``) on ``device``.
+        grid, params: what the model was trained on; stores that disagree are refused.
+        past_channel: draw the past mask as a fifth channel.
+        progress: ``progress(done, total)`` after each chunk.
+    """
+
+    def __init__(self, model: nn.Module, grid: BevGrid, params: LabelParams, device: str | torch.device = "cpu",
+                 batch_size: int = 64, past_channel: bool = False, amp_dtype: torch.dtype | None = None,
+                 progress: Callable[[int, int], None] | None = None):
+        self.model, self.grid, self.params = model, grid, params
+        self.device = torch.device(device)
+        self.batch_size, self.past_channel, self.amp_dtype, self.progress = batch_size, past_channel, amp_dtype, progress
+
+    @classmethod
+    def from_loaded(cls, loaded: LoadedModel, device: str | torch.device = "cpu", batch_size: int = 64,
+                    progress: Callable[[int, int], None] | None = None) -> "LearnedPredictor":
+        return cls(loaded.model, loaded.grid, loaded.params, device, batch_size, loaded.cfg.model.past_channel, progress=progress)
+
+    def check_store(self, store: ShardStore) -> None:
+        check_grid(self.grid.to_dict(), BevGrid.from_dict(store.attrs["grid"]), str(store.path))
+        if not store.has_bev:
+            raise StoreError(f"{store.path} has no LiDAR BEV; learned models need stores ingested from a LiDAR recording")
+        n = LabelParams.from_dict(store.attrs["label_params"]).num_future
+        if n != self.params.num_future:
+            raise StoreError(f"{store.path} labels {n} future waypoints, the model predicts {self.params.num_future}")
+
+    @torch.no_grad()
+    def predict_inputs(self, inputs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Modes (N, K, T, 2) metres and probabilities (N, K) for arrays from :func:`input_batch`."""
+        x = to_model_input({k: torch.from_numpy(v) for k, v in inputs.items()}, self.device)
+        if self.device.type == "cuda":
+            x = x.contiguous(memory_format=torch.channels_last)
+        with torch.autocast(self.device.type, dtype=self.amp_dtype or torch.bfloat16, enabled=self.amp_dtype is not None):
+            out = self.model(x)
+        modes, probs = self.model.modes(out)
+        return modes.float().cpu().numpy(), probs.float().cpu().numpy()
+
+    def __call__(self, batch: EvalBatch) -> Prediction:
+        if batch.store is None or batch.index is None:
+            raise ValueError("a learned predictor reads the BEV: the EvalBatch needs its store and sample index")
+        store = batch.store
+        self.check_store(store)
+        kf = store.read("sample_keyframe")[batch.index]
+        bev_array = store.array("bev")
+        modes, probs = [], []
+        n = len(batch)
+        for a in range(0, n, self.batch_size):
+            rows = slice(a, min(a + self.batch_size, n))
+            k = kf[rows]
+            lo, hi = int(k.min()), int(k.max()) + 1
+            bev = bev_array[lo:hi][k - lo]  # samples are (nearly) consecutive keyframes: one contiguous read
+            inputs = input_batch(bev, batch.route_past[rows], batch.route[rows], batch.past[rows], self.grid, self.params, self.past_channel)
+            m, p = self.predict_inputs(inputs)
+            modes.append(m)
+            probs.append(p)
+            if self.progress:
+                self.progress(rows.stop, n)
+        return Prediction(np.concatenate(modes), np.concatenate(probs))

@@ -1,0 +1,104 @@
+"""The paper's model (SPEC §5) with the ablation switches of paper Table 1.
+
+    x (B, 4, H, W) ─ PixorFPN ─ p4 (B, C, h, w) ─ Trunk ─┬─ PositionEncoder → heatmaps (B, T, h, w) → pos tokens
+                                 │                        └─ RoadHead → road logits (B, 1, h, w)
+                                 └──────────── FeatureEncoder(p4, road) → feature tokens
+    TokenMLP(feature), TokenMLP(pos) → WaypointTransformer → Linear(d, 2) → (u, v) per waypoint → metres
+
+Switches: ``road`` (T1/T0 drop it), ``position`` (T2/T0 drop it), ``decoder_layers = 0`` (T3) and
+``heatmap_only`` (waypoint = per-channel argmax of the heatmaps, no transformer).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from topotraj.toolkit.grid import BevGrid
+
+from .backbone import PixorFPN
+from .grid_decode import heatmap_argmax_uv, uv_to_metres
+from .heads import RoadHead, Trunk
+from .transformer import WaypointTransformer
+from .waypoint_encoder import FeatureEncoder, PositionEncoder, TokenMLP, token_grid
+
+
+@dataclass(frozen=True)
+class Ablation:
+    """Which parts of the paper model are present."""
+
+    road: bool = True
+    position: bool = True
+    decoder: bool = True
+    heatmap_only: bool = False
+
+
+ABLATIONS: dict[str, Ablation] = {
+    "topotraj": Ablation(),
+    "topotraj-t0": Ablation(road=False, position=False),
+    "topotraj-t1": Ablation(road=False),
+    "topotraj-t2": Ablation(position=False),
+    "topotraj-t3": Ablation(decoder=False),
+    "heatmap-only": Ablation(heatmap_only=True),
+}
+"""Model name → parts, as in paper Table 1."""
+
+
+class TopoTrajNet(nn.Module):
+    """Forward returns a dict: ``uv`` (B, T, 2) normalised waypoints; ``heatmap`` (B, T, h, w) softmaxed
+    (or None without the position encoder); ``road_logits`` (B, 1, h, w) (or None without road seg)."""
+
+    def __init__(
+        self,
+        backbone: PixorFPN,
+        grid: BevGrid,
+        feature_shape: tuple[int, int],
+        waypoints: int = 10,
+        ablation: Ablation = Ablation(),
+        trunk_depth: int = 4,
+        trunk_relu: bool = False,
+        token_hidden: tuple[int, ...] = (256, 128),
+        d_model: int = 64,
+        heads: int = 8,
+        ff: int = 128,
+        dropout: float = 0.1,
+        encoder_layers: int = 6,
+        decoder_layers: int = 6,
+    ):
+        super().__init__()
+        self.grid = grid
+        self.ablation = ablation
+        c = backbone.out_channels
+        self.backbone = backbone
+        self.trunk = Trunk(c, trunk_depth, trunk_relu)
+        self.road_head = RoadHead(c) if ablation.road else None
+        self.position = PositionEncoder(c, waypoints) if (ablation.position or ablation.heatmap_only) else None
+        if ablation.heatmap_only:
+            self.features = self.feature_mlp = self.position_mlp = self.transformer = self.out = None
+            return
+        th, tw = token_grid(*feature_shape)
+        self.features = FeatureEncoder(c, waypoints, road=ablation.road)
+        self.feature_mlp = TokenMLP(th * tw, token_hidden, d_model)
+        self.position_mlp = TokenMLP(th * tw, token_hidden, d_model) if ablation.position else None
+        self.transformer = WaypointTransformer(d_model, heads, ff, dropout, encoder_layers,
+                                               decoder_layers if ablation.decoder else 0, waypoints)
+        self.out = nn.Linear(d_model, 2)
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor | None]:
+        p4, _ = self.backbone(x)  # (B, C, h, w)
+        trunk = self.trunk(p4)
+        road = self.road_head(trunk) if self.road_head is not None else None
+        heat, pos_tokens = self.position(trunk) if self.position is not None else (None, None)
+        if self.ablation.heatmap_only:
+            return {"uv": heatmap_argmax_uv(heat), "heatmap": heat, "road_logits": road}
+        src = self.feature_mlp(self.features(p4, road))  # (B, T, d)
+        pos = self.position_mlp(pos_tokens) if self.position_mlp is not None else None
+        uv = self.out(self.transformer(src, pos))  # (B, T, 2)
+        return {"uv": uv.float(), "heatmap": heat, "road_logits": road}
+
+    def modes(self, out: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """One mode in ego metres (B, 1, T, 2) with probability 1 (B, 1)."""
+        xy = uv_to_metres(out["uv"].float(), self.grid)
+        return xy.unsqueeze(1), torch.ones(xy.shape[0], 1, device=xy.device)
