@@ -238,8 +238,10 @@ def train(req: TrainRequest, on_step: StepCallback | None = None, on_epoch: Epoc
         for epoch in range(start_epoch, last_epoch):
             sampler.set_epoch(epoch, skip=batches_before * cfg.train.batch_size)
             loader = DataLoader(ds, batch_size=cfg.train.batch_size, sampler=sampler, num_workers=cfg.train.workers,
-                                collate_fn=collate, pin_memory=device.type == "cuda",
-                                persistent_workers=False)
+                                collate_fn=collate, pin_memory=device.type == "cuda", persistent_workers=False,
+                                # its own generator: creating a loader must not draw from the global RNG
+                                # (dropout's), or a mid-epoch resume would see other masks than one run
+                                generator=torch.Generator().manual_seed(cfg.train.seed * 100_003 + epoch))
             try:
                 stats = train_one_epoch(model, criterion, loader, optimizer, scheduler, device, cfg.train.grad_clip,
                                         amp_dtype, scaler, channels_last, steps, batches_before,
