@@ -29,6 +29,7 @@ bench: setup
 	$(BIN)/python bench/bench_synth.py
 	$(BIN)/python bench/bench_loader.py
 	$(BIN)/python bench/bench_ingest.py
+	$(BIN)/python bench/bench_train.py
 
 clean:
 	rm -rf $(VENV) demo-output .pytest_cache
