@@ -47,7 +47,7 @@ def bench(profile: str, name: str, device: torch.device, steps: int, store: str 
     cfg = load_config(profile, [f"model.name={name}"])
     grid, params = BevGrid(), LabelParams()
     fit = FitData(torch.randn(500, params.num_future, 2).cumsum(1).numpy())
-    model, crit = build_model(cfg, grid, params, fit_buffers(cfg, params, fit))
+    model, crit = build_model(cfg, grid, params, fit_buffers(cfg, params, fit)[0])
     model.to(device)
     cl = cfg.train.channels_last == "on" or (cfg.train.channels_last == "auto" and device.type == "cuda")
     if cl:

@@ -43,18 +43,14 @@ def train_command(
     req = TrainRequest(data=list(data), out=out, cfg=cfg, val=list(val or []), resume=resume, device=device, until_epoch=until)
     bars = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                     TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, transient=False, disable=not main)
-    task: dict[str, int] = {}
-    epoch_no = [0]
+    task: dict[int, int] = {}
 
-    def on_step(done: int, total: int, info: dict[str, float]) -> None:
-        if "t" not in task:
-            epoch_no[0] += 1
-            task["t"] = bars.add_task(f"epoch {epoch_no[0]}", total=total, info="")
-        bars.update(task["t"], completed=done, info=f"loss {info['loss']:.4f} · {info['samples_per_s']:.0f} samples/s")
+    def on_step(epoch: int, done: int, total: int, info: dict[str, float]) -> None:
+        if epoch not in task:
+            task[epoch] = bars.add_task(f"epoch {epoch}", total=total, info="")
+        bars.update(task[epoch], completed=done, info=f"loss {info['loss']:.4f} · {info['samples_per_s']:.0f} samples/s")
 
     def on_epoch(epoch: int, row: dict[str, float]) -> None:
-        task.pop("t", None)
-        epoch_no[0] = epoch
         val_txt = "".join(f" · {k[4:]} {row[k]:.3f}" for k in ("val_FDE", "val_minADE_1", "val_HitRate_1") if k in row)
         bars.console.print(f"epoch {epoch}/{cfg.train.epochs}: loss {row['loss']:.4f}{val_txt} · "
                            f"{row['samples_per_s']:.0f} samples/s · {row['seconds']:.0f} s")
@@ -65,11 +61,6 @@ def train_command(
     if main:
         console.print(f"train {cfg.model.name} ({cfg.profile} profile) → {out}")
     with bars:
-        if resume:
-            from topotraj.models.training.checkpoint import checkpoint_dir, load_checkpoint
-
-            if (checkpoint_dir(out) / "last.pt").exists():
-                epoch_no[0] = int(load_checkpoint(checkpoint_dir(out) / "last.pt")["epoch"])
         res = train(req, on_step, on_epoch, on_note)
     if main:
         best = f"best val FDE {res.best_fde:.3f} m" if res.best_fde is not None else "no --val: best.pt = lowest training loss"

@@ -196,8 +196,7 @@ def check_grid(cfg: Config, grid: BevGrid, where: str) -> None:
     """Refuse a config that states a grid other than the data's, naming the numbers that differ."""
     if not cfg.grid:
         return
-    data = grid.to_dict()
-    diff = [f"{k} {v} (config) vs {data[k]} ({where})" for k, v in cfg.grid.items() if k in data and float(v) != float(data[k])]
+    diff = [f"{k} {v:g} (config) vs {d:g} ({where})" for k, v, d in grid.differences(cfg.grid)]
     if diff:
         raise ConfigError(f"the config's grid does not match {where}: {', '.join(diff)}; ingest with that grid or drop [grid] from the config")
 

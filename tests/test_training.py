@@ -139,7 +139,7 @@ def test_resume_continues_the_same_curve(stores, tmp_path):
 
 
 def test_ctrl_c_saves_and_resume_matches(stores, tmp_path):
-    def interrupt(done, total, info):
+    def interrupt(epoch, done, total, info):
         if done == 2:
             raise KeyboardInterrupt
 

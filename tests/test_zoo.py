@@ -117,13 +117,13 @@ def test_baselines_shapes_and_counts(paper):
     fit = FitData(future=torch.randn(200, 10, 2).cumsum(1).numpy(), seed=0)
     for name, outputs in (("mtp", 3 * 20 + 3), ("multipath", 3 * 20 + 3)):
         cfg = paper.with_model(name)
-        model, _ = build_model(cfg, GRID, PARAMS, fit_buffers(cfg, PARAMS, fit))
+        model, _ = build_model(cfg, GRID, PARAMS, fit_buffers(cfg, PARAMS, fit)[0])
         assert count_parameters(model) == body + 1024 * 4096 + 4096 + 4096 * outputs + outputs
         out = model(torch.rand(2, 4, *GRID.shape))
         modes, probs = model.modes(out)
         assert tuple(modes.shape) == (2, 3, 10, 2) and torch.allclose(probs.sum(1), torch.ones(2))
     cfg = paper.with_model("covernet")
-    buffers = fit_buffers(cfg, PARAMS, fit)
+    buffers, _ = fit_buffers(cfg, PARAMS, fit)
     model, _ = build_model(cfg, GRID, PARAMS, buffers)
     s = len(buffers["trajset"])
     assert count_parameters(model) == body + 1024 * 4096 + 4096 + 4096 * s + s

@@ -119,6 +119,11 @@ class BevGrid:
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
 
+    def differences(self, stated: dict) -> list[tuple[str, float, float]]:
+        """(field, stated value, this grid's value) for every field of ``stated`` that disagrees with this grid."""
+        mine = self.to_dict()
+        return [(k, float(v), mine[k]) for k, v in stated.items() if k in mine and float(v) != mine[k]]
+
     @classmethod
     def from_dict(cls, d: dict) -> "BevGrid":
         return cls(**{k: float(d[k]) for k in cls.__dataclass_fields__})

@@ -78,8 +78,7 @@ def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dic
 
 def check_grid(checkpoint_grid: dict, data_grid: BevGrid, where: str) -> None:
     """Refuse data whose grid differs from the one a model was trained on, naming the numbers."""
-    data = data_grid.to_dict()
-    diff = [f"{k} {checkpoint_grid[k]} (model) vs {data[k]} (data)" for k in data if float(checkpoint_grid.get(k, "nan")) != float(data[k])]
+    diff = [f"{k} {m:g} (model) vs {d:g} (data)" for k, m, d in data_grid.differences(checkpoint_grid)]
     if diff:
         raise ConfigError(f"{where}: the model was trained on another BEV grid: {', '.join(diff)}; ingest with the model's grid")
 

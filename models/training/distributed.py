@@ -50,15 +50,6 @@ def mean_over_ranks(values: dict[str, float], env: DistEnv) -> dict[str, float]:
     return {k: float(v) / env.world_size for k, v in zip(keys, t.tolist())}
 
 
-def broadcast_flag(flag: bool, env: DistEnv) -> bool:
-    """Rank 0's value of ``flag`` on every rank (e.g. 'stop now')."""
-    if not env.enabled:
-        return flag
-    t = torch.tensor([1 if flag else 0])
-    dist.broadcast(t, 0)
-    return bool(t.item())
-
-
 def shutdown(env: DistEnv) -> None:
     if env.enabled and dist.is_initialized():
         dist.destroy_process_group()

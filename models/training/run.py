@@ -5,6 +5,7 @@ DistributedDataParallel with rank 0 alone writing."""
 from __future__ import annotations
 
 import csv
+import json
 import platform
 import sys
 import time
@@ -26,7 +27,7 @@ from topotraj.toolkit.version import TOOL_VERSION
 
 from . import distributed as dist_env
 from .checkpoint import checkpoint_dir, load_checkpoint, save_checkpoint, store_identity, write_json
-from .engine import EpochInterrupted, StepCallback, train_one_epoch, validate
+from .engine import EpochInterrupted, train_one_epoch, validate
 from .schedule import build_optimizer, build_scheduler
 
 
@@ -55,6 +56,8 @@ class TrainResult:
 
 
 EpochCallback = Callable[[int, dict[str, float]], None]
+TrainStepCallback = Callable[[int, int, int, dict[str, float]], None]
+"""``on_step(epoch, batches_done, batches_total, info)``, epoch counted from 1."""
 
 
 def _expand(paths: list[Path], flag: str) -> list[Path]:
@@ -142,7 +145,7 @@ def _append_log(path: Path, row: dict[str, float]) -> None:
         w.writerow(row)
 
 
-def train(req: TrainRequest, on_step: StepCallback | None = None, on_epoch: EpochCallback | None = None,
+def train(req: TrainRequest, on_step: TrainStepCallback | None = None, on_epoch: EpochCallback | None = None,
           on_note: Callable[[str], None] | None = None) -> TrainResult:
     cfg, out = req.cfg, Path(req.out)
     env = dist_env.init_from_env(torch.device("cuda") if req.device.startswith("cuda") else torch.device("cpu"))
@@ -161,8 +164,8 @@ def train(req: TrainRequest, on_step: StepCallback | None = None, on_epoch: Epoc
         raise StoreError(f"the training stores {', '.join(p.name for p in train_paths)} hold no samples; "
                          "ingest longer drives (samples need 10 future and 2 past keyframes)")
     check_config_grid(cfg, ds.grid, "the training stores")
-    for p in val_paths:  # the validation stores must match the training grid
-        TrajectoryDataset([p])  # labels + BEV present
+    if val_paths:  # labels and BEV present, and the training grid (the dataset refuses mixed grids)
+        TrajectoryDataset(train_paths + val_paths)
     meta = {
         "tool": "topotraj", "tool_version": TOOL_VERSION, "command": req.command,
         "config": cfg.to_dict(), "model": cfg.model.name, "profile": cfg.profile,
@@ -181,16 +184,12 @@ def train(req: TrainRequest, on_step: StepCallback | None = None, on_epoch: Epoc
     state = None
     if req.resume:
         state = load_checkpoint(checkpoint_dir(out) / "last.pt")
-        import json
-
         _check_resume(json.loads((out / "run.json").read_text()), meta, out)
         buffers = {k: v.numpy() for k, v in state.get("buffers", {}).items()}
     else:
-        buffers = fit_buffers(cfg, ds.params, _fit_data(ds, cfg.train.seed, aug.flip_p > 0) if cfg.model.name in NEEDS_FIT else None)
-        if "note" in buffers:
-            if str(buffers["note"]):
-                note(f"trajectory set: {buffers['note']}")
-            del buffers["note"]
+        buffers, fit_note = fit_buffers(cfg, ds.params, _fit_data(ds, cfg.train.seed, aug.flip_p > 0) if cfg.model.name in NEEDS_FIT else None)
+        if fit_note:
+            note(f"trajectory set: {fit_note}")
 
     torch.manual_seed(cfg.train.seed)
     model, criterion = build_model(cfg, ds.grid, ds.params, buffers)
@@ -243,9 +242,9 @@ def train(req: TrainRequest, on_step: StepCallback | None = None, on_epoch: Epoc
                                 # (dropout's), or a mid-epoch resume would see other masks than one run
                                 generator=torch.Generator().manual_seed(cfg.train.seed * 100_003 + epoch))
             try:
+                step_cb = (lambda done, total, info, e=epoch + 1: on_step(e, done, total, info)) if (on_step and env.is_main) else None
                 stats = train_one_epoch(model, criterion, loader, optimizer, scheduler, device, cfg.train.grad_clip,
-                                        amp_dtype, scaler, channels_last, steps, batches_before,
-                                        on_step if env.is_main else None)
+                                        amp_dtype, scaler, channels_last, steps, batches_before, step_cb)
             except EpochInterrupted as e:
                 if env.is_main:
                     save_checkpoint(snapshot(epoch, e.batches_done), checkpoint_dir(out) / "last.pt")

@@ -7,7 +7,7 @@ Every model's ``forward(x)`` takes (B, C, H, W) input (BEV ⊕ route mask [⊕ p
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -21,7 +21,7 @@ from topotraj.toolkit.labels.samples import LabelParams
 from .anchors import greedy_trajectory_set, kmeans_anchors, match_waypoint_convention
 from .backbone import PixorFPN, check_stride
 from .covernet import CoverNet
-from .losses import CoverNetCriterion, LossWeights, MTPCriterion, TopoTrajCriterion
+from .losses import CoverNetCriterion, MTPCriterion, TopoTrajCriterion
 from .mtp import MTP, BaselineBody
 from .topotraj_net import ABLATIONS, TopoTrajNet
 
@@ -46,13 +46,14 @@ def build_backbone(cfg: Config) -> PixorFPN:
     return PixorFPN(input_channels(cfg), m.stem_channels, m.stem_stride, m.blocks, m.planes, m.fpn_channels)
 
 
-def fit_buffers(cfg: Config, params: LabelParams, fit: FitData | None) -> dict[str, np.ndarray]:
-    """The anchors (MultiPath) or trajectory set (CoverNet) a new model starts from; notes in ``note``."""
+def fit_buffers(cfg: Config, params: LabelParams, fit: FitData | None) -> tuple[dict[str, np.ndarray], str]:
+    """The anchors (MultiPath) or trajectory set (CoverNet) a new model starts from, and a note of what
+    was changed in a loaded set ('' when nothing)."""
     name, m, t = cfg.model.name, cfg.model, params.num_future
     if name == "multipath":
         if fit is None:
             raise ConfigError("multipath fits its anchors on the training ground truth; pass training data")
-        return {"anchors": kmeans_anchors(fit.future, m.modes, fit.seed)}
+        return {"anchors": kmeans_anchors(fit.future, m.modes, fit.seed)}, ""
     if name == "covernet":
         if m.covernet_trajset:
             try:
@@ -60,11 +61,11 @@ def fit_buffers(cfg: Config, params: LabelParams, fit: FitData | None) -> dict[s
                 trajset, note = match_waypoint_convention(loaded, params.include_current, t)
             except (OSError, ValueError) as e:
                 raise ConfigError(f"model.covernet_trajset {m.covernet_trajset}: {e}") from None
-            return {"trajset": trajset, "note": np.array(note)}
+            return {"trajset": trajset}, note
         if fit is None:
             raise ConfigError("covernet builds its trajectory set from the training ground truth; pass training data")
-        return {"trajset": greedy_trajectory_set(fit.future, m.covernet_epsilon_m)}
-    return {}
+        return {"trajset": greedy_trajectory_set(fit.future, m.covernet_epsilon_m)}, ""
+    return {}, ""
 
 
 def build_model(cfg: Config, grid: BevGrid, params: LabelParams, buffers: dict[str, np.ndarray] | None = None):
@@ -76,7 +77,7 @@ def build_model(cfg: Config, grid: BevGrid, params: LabelParams, buffers: dict[s
     if name not in MODEL_NAMES:
         raise ConfigError(f"unknown model {name!r}; choose one of {', '.join(MODEL_NAMES)}")
     buffers = buffers or {}
-    w = LossWeights(**asdict(cfg.loss))
+    w = cfg.loss
     backbone = build_backbone(cfg)
     check_stride(backbone, params.target_scale, f"model {name} ({cfg.profile} profile)")
     t = params.num_future

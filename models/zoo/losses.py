@@ -7,19 +7,11 @@ Every criterion maps (model output, batch) to a dict of named terms plus ``total
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import torch
 from torch.nn import functional as F
 
-
-@dataclass(frozen=True)
-class LossWeights:
-    heatmap: float = 1.0
-    waypoint: float = 1.0
-    road: float = 1.0
-    classification: float = 1.0
-    regression: float = 1.0
+from topotraj.models.config import LossConfig as LossWeights
 
 
 def heatmap_mse(heat: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
