@@ -71,15 +71,21 @@ class LearnedPredictor:
 
     def __init__(self, model: nn.Module, grid: BevGrid, params: LabelParams, device: str | torch.device = "cpu",
                  batch_size: int = 64, past_channel: bool = False, amp_dtype: torch.dtype | None = None,
-                 progress: Callable[[int, int], None] | None = None):
+                 progress: Callable[[int, int], None] | None = None, channels_last: bool = False):
         self.model, self.grid, self.params = model, grid, params
         self.device = torch.device(device)
+        self.channels_last = channels_last
+        if channels_last:
+            self.model.to(memory_format=torch.channels_last)
         self.batch_size, self.past_channel, self.amp_dtype, self.progress = batch_size, past_channel, amp_dtype, progress
 
     @classmethod
     def from_loaded(cls, loaded: LoadedModel, device: str | torch.device = "cpu", batch_size: int = 64,
                     progress: Callable[[int, int], None] | None = None) -> "LearnedPredictor":
-        return cls(loaded.model, loaded.grid, loaded.params, device, batch_size, loaded.cfg.model.past_channel, progress=progress)
+        mode = loaded.cfg.train.channels_last
+        channels_last = mode == "on" or (mode == "auto" and torch.device(device).type == "cuda")
+        return cls(loaded.model, loaded.grid, loaded.params, device, batch_size, loaded.cfg.model.past_channel,
+                   progress=progress, channels_last=channels_last)
 
     def check_store(self, store: ShardStore) -> None:
         check_grid(self.grid.to_dict(), BevGrid.from_dict(store.attrs["grid"]), str(store.path))
@@ -93,7 +99,7 @@ class LearnedPredictor:
     def predict_inputs(self, inputs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """Modes (N, K, T, 2) metres and probabilities (N, K) for arrays from :func:`input_batch`."""
         x = to_model_input({k: torch.from_numpy(v) for k, v in inputs.items()}, self.device)
-        if self.device.type == "cuda":
+        if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         with torch.autocast(self.device.type, dtype=self.amp_dtype or torch.bfloat16, enabled=self.amp_dtype is not None):
             out = self.model(x)

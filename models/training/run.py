@@ -222,7 +222,8 @@ def train(req: TrainRequest, on_step: TrainStepCallback | None = None, on_epoch:
         (out / "config.toml").write_text(dumps_toml(cfg.to_dict()))
         meta["parameters"] = count_parameters(core)
         write_json(out / "run.json", meta)
-    predictor = LearnedPredictor(core, ds.grid, ds.params, device, cfg.train.val_batch_size, cfg.model.past_channel, amp_dtype)
+    predictor = LearnedPredictor(core, ds.grid, ds.params, device, cfg.train.val_batch_size, cfg.model.past_channel, amp_dtype,
+                                 channels_last=channels_last)
 
     def snapshot(epoch_done: int, batches_done: int) -> dict:
         return {"model": core.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
