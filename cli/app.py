@@ -6,7 +6,7 @@ import typer
 
 app = typer.Typer(
     name="topotraj",
-    help="LiDAR + topometric-map trajectory prediction: build maps, ingest recordings, train, evaluate, synthesise.",
+    help="LiDAR + topometric-map trajectory prediction: build maps, ingest recordings, train, evaluate, predict, synthesise.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -19,6 +19,7 @@ from topotraj.cli.demo import demo_command  # noqa: E402
 from topotraj.cli.evaluate import eval_command  # noqa: E402
 from topotraj.cli.ingest import ingest_command, label_command  # noqa: E402
 from topotraj.cli.inspect_cmd import inspect_command  # noqa: E402
+from topotraj.cli.predict import predict_command  # noqa: E402
 from topotraj.cli.synth import synth_app  # noqa: E402
 from topotraj.cli.train import train_command  # noqa: E402
 
@@ -27,6 +28,7 @@ app.command("ingest")(ingest_command)
 app.command("label")(label_command)
 app.command("train")(train_command)
 app.command("eval")(eval_command)
+app.command("predict")(predict_command)
 app.command("inspect")(inspect_command)
 app.command("demo")(demo_command)
 app.add_typer(synth_app, name="synth")

@@ -1,4 +1,4 @@
-"""``topotraj eval``: score a predictor on shard stores, with route perturbation."""
+"""``topotraj eval``: score predictors on shard stores, with route perturbation, side by side."""
 
 from __future__ import annotations
 
@@ -8,15 +8,20 @@ from typing import List, Optional
 import typer
 from rich.table import Table
 
-from topotraj.models.nonlearned import NONLEARNED, predict
-from topotraj.toolkit.eval.evaluate import EvalBatch, EvalConfig, Predictor, evaluate_store, find_eval_stores
-from topotraj.toolkit.eval.report import HEADLINE, build_report, write_report, write_rows_csv
+from topotraj.models.nonlearned import NONLEARNED
+from topotraj.models.predictor import NamedPredictor, open_predictor
+from topotraj.toolkit.eval.evaluate import EvalConfig, RecordingResult, evaluate_store, find_eval_stores, load_batch
+from topotraj.toolkit.eval.pictures import SELECTIONS, PicturedModel, write_pictures
+from topotraj.toolkit.eval.plots import offset_plot
+from topotraj.toolkit.eval.report import HEADLINE, build_comparison, build_report, write_report, write_rows_csv
+from topotraj.toolkit.shards.store import ShardStore
 
 from ._common import console, fail, user_errors
 from .progress import make_progress
 
 
-def _floats(text: str, flag: str) -> tuple[float, ...]:
+def floats(text: str, flag: str) -> tuple[float, ...]:
+    """Comma-separated non-negative metres, e.g. ``0,1,2,3``."""
     try:
         vals = tuple(float(v) for v in text.split(",") if v.strip())
     except ValueError:
@@ -26,94 +31,169 @@ def _floats(text: str, flag: str) -> tuple[float, ...]:
     return vals
 
 
-def _table(title: str, levels: list[dict]) -> Table:
+def level_table(title: str, levels: list[dict]) -> Table:
+    """One predictor: a row per route offset, a column per headline metric (mean ± std over repeats)."""
     keys = [k for k in HEADLINE if levels and k in levels[0]["mean"]]
     t = Table(title=title)
     t.add_column("route offset (m)")
     for k in keys:
         t.add_column(k, justify="right")
     for lv in levels:
-        cells = []
-        for k in keys:
-            m, s = lv["mean"][k], lv["std"].get(k, 0.0)
-            cells.append(f"{m:.3f}" if lv["repeats"] == 1 else f"{m:.3f} ± {s:.3f}")
-        t.add_row(f"±{lv['offset_m']:g}" + (f" ×{lv['repeats']}" if lv["repeats"] > 1 else ""), *cells)
+        t.add_row(_level_name(lv), *(_cell(lv, k) for k in keys))
     return t
+
+
+def comparison_table(title: str, reports: list[dict]) -> Table:
+    """Several predictors: a row per (offset, predictor), the best FDE / minADE₁ / HitRate₁ in bold."""
+    keys = [k for k in HEADLINE if any(k in r["metrics"] for r in reports)]
+    t = Table(title=title)
+    t.add_column("route offset (m)")
+    t.add_column("predictor")
+    for k in keys:
+        t.add_column(k, justify="right")
+    offsets = [lv["offset_m"] for lv in reports[0]["perturbation"]]
+    for off in offsets:
+        rows = [(r["label"], next(lv for lv in r["perturbation"] if lv["offset_m"] == off)) for r in reports]
+        best = {k: (max if k.startswith("HitRate") else min)(lv["mean"].get(k, float("nan")) for _, lv in rows
+                                                              if k in lv["mean"]) for k in keys}
+        for label, lv in rows:
+            cells = [("[bold]" if lv["mean"].get(k) == best[k] and len(rows) > 1 else "") + _cell(lv, k) if k in lv["mean"] else ""
+                     for k in keys]
+            t.add_row(_level_name(lv), label, *cells)
+    return t
+
+
+def _level_name(lv: dict) -> str:
+    return f"±{lv['offset_m']:g}" + (f" ×{lv['repeats']}" if lv["repeats"] > 1 else "")
+
+
+def _cell(lv: dict, key: str) -> str:
+    m, s = lv["mean"][key], lv["std"].get(key, 0.0)
+    return f"{m:.3f}" if lv["repeats"] == 1 else f"{m:.3f} ± {s:.3f}"
 
 
 @user_errors
 def eval_command(
-    model: str = typer.Option(..., "--model", help=f"Predictor: {' | '.join(NONLEARNED)}, or a run folder / checkpoint of topotraj train."),
+    model: List[str] = typer.Option(..., "--model", help=f"Predictor: {' | '.join(NONLEARNED)}, or a run folder / checkpoint of topotraj train. Repeat to compare several."),
     data: Path = typer.Option(..., "--data", help="A store or the output folder of topotraj ingest."),
     split: Optional[List[str]] = typer.Option(None, "--split", help="Only these recordings (store names); repeatable or comma-separated."),
     perturb: str = typer.Option("0", "--perturb", help="Route offsets in metres, comma-separated; each draws a lateral shift uniform in ±offset per sample."),
     repeats: int = typer.Option(3, "--repeats", help="Repeats (seeds) of each non-zero offset; mean ± std is reported."),
     metric: str = typer.Option("paper", "--metric", help="Aligned-distance variant: paper (bit-for-bit the reference) | aligned (corrected)."),
     perturb_mode: str = typer.Option("lateral", "--perturb-mode", help="lateral: along ego x (reference) | perpendicular: along the route's normal."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the route perturbation."),
-    report: Optional[Path] = typer.Option(None, "--report", help="Write the JSON report here (and a per-sample CSV beside it)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the route perturbation (and of --select random)."),
+    report: Optional[Path] = typer.Option(None, "--report", help="Write the JSON report here, a per-sample CSV beside it, and the offset plot (PNG) when there is more than one offset."),
+    pictures: Optional[Path] = typer.Option(None, "--pictures", help="Write a picture per chosen sample into this folder (BEV, route, ground truth, every predictor's modes)."),
+    samples: int = typer.Option(12, "--samples", help="With --pictures: how many samples."),
+    select: str = typer.Option("worst", "--select", help=f"With --pictures: {' | '.join(SELECTIONS)} by the first --model's FDE."),
+    export_mcap: Optional[Path] = typer.Option(None, "--export-mcap", help="Write the predictions at the first offset as an MCAP for Foxglove (one file per recording when there are several)."),
+    with_lidar: bool = typer.Option(False, "--with-lidar", help="With --export-mcap: add each keyframe's LiDAR scan, read from the recording the store was ingested from."),
     device: str = typer.Option("cpu", "--device", help="For trained models: cpu | cuda."),
     batch_size: int = typer.Option(64, "--batch-size", help="For trained models: samples per inference batch."),
 ) -> None:
-    """Evaluate a predictor on labelled stores and print a table per recording and overall."""
-    learned = model not in NONLEARNED
-    if learned and not Path(model).exists():
-        fail(f"--model {model!r} is neither a predictor ({', '.join(NONLEARNED)}) nor an existing run folder or checkpoint")
+    """Evaluate predictors on labelled stores and print a table per recording and overall."""
     if metric not in ("paper", "aligned"):
         fail(f"--metric must be paper or aligned (got {metric!r})")
     if perturb_mode not in ("lateral", "perpendicular"):
         fail(f"--perturb-mode must be lateral or perpendicular (got {perturb_mode!r})")
     if repeats < 1:
         fail(f"--repeats must be at least 1 (got {repeats})")
+    if select not in SELECTIONS:
+        fail(f"--select must be one of {', '.join(SELECTIONS)} (got {select!r})")
+    if samples < 1:
+        fail(f"--samples must be at least 1 (got {samples})")
+    if with_lidar and export_mcap is None:
+        fail("--with-lidar adds scans to the MCAP export; pass --export-mcap FILE too")
     names = [n for s in split or [] for n in s.split(",") if n]
-    config = EvalConfig(levels_m=_floats(perturb, "--perturb"), repeats=repeats, variant=metric, seed=seed, perturb_mode=perturb_mode)  # type: ignore[arg-type]
+    config = EvalConfig(levels_m=floats(perturb, "--perturb"), repeats=repeats, variant=metric, seed=seed, perturb_mode=perturb_mode)  # type: ignore[arg-type]
     stores = find_eval_stores(data, names or None)
+    predictors = [open_predictor(m, device, batch_size) for m in model]
+    for p in predictors:  # refuse mismatched stores before any work starts
+        for s in stores:
+            if p.learned is not None:
+                p.learned.check_store(s)
+    if with_lidar:
+        from topotraj.toolkit.export.recording import lidar_source
 
-    predictor: Predictor
-    model_run = None
-    label = model
-    if learned:
-        predictor, model_run = _learned(Path(model), device, batch_size)
-        label = f"{model_run['model']} ({model})"
-    else:
-        def predictor(b: EvalBatch):
-            return predict(model, b.past, b.route_past, b.route)
-
-    results = []
-    with make_progress() as bars:
-        task = bars.add_task(f"eval {label}", total=len(stores))
-        for store in stores:
-            results.append(evaluate_store(store, predictor, config))
-            bars.advance(task)
-    rep = build_report(model_run["model"] if model_run else model, str(data), results, config, model_run)
-    model = label
-    for rec in rep["recordings"]:
-        console.print(_table(f"{rec['name']} — {rec['samples']} samples, {model}, metric {metric}", rec["perturbation"]))
-    if len(results) > 1:
-        console.print(_table(f"overall — {rep['samples']} samples, {model}, metric {metric}", rep["perturbation"]))
+        for s in stores:
+            lidar_source(s)
+    results = run_eval(stores, predictors, config)
+    reports = [build_report(p.name, str(data), results[i], config, p.run, p.label) for i, p in enumerate(predictors)]
+    print_reports(reports, metric)
     if report:
-        write_report(rep, report)
-        csv_path = write_rows_csv(results, report.with_suffix(".csv"))
+        doc = reports[0] if len(reports) == 1 else build_comparison(reports)
+        write_report(doc, report)
+        flat = [r for per in results for r in per]
+        labels = [p.label for p, per in zip(predictors, results) for _ in per] if len(predictors) > 1 else None
+        csv_path = write_rows_csv(flat, report.with_suffix(".csv"), labels)
         console.print(f"report: {report}  per-sample: {csv_path}")
+        if len(config.levels_m) > 1:
+            png = offset_plot(reports, report.with_name(report.stem + "-offsets.png"), f"{data} — metric {metric}")
+            console.print(f"offset plot: {png}")
+    if pictures:
+        drawn = write_pictures(pictures, stores, [PicturedModel(p.label, results[i], p.learned.overlays if p.learned else None)
+                                                  for i, p in enumerate(predictors)], samples, select, seed)  # type: ignore[arg-type]
+        console.print(f"pictures: {len(drawn) - 1} samples ({select} by {predictors[0].label} FDE) and overview.png in {pictures}")
+    if export_mcap:
+        from topotraj.toolkit.export.recording import export_results
+
+        names = short_names(predictors)
+        for path in export_results(export_mcap, stores, [(names[i], results[i]) for i in range(len(predictors))], with_lidar):
+            console.print(f"MCAP for Foxglove: {path}")
 
 
-def _learned(path: Path, device: str, batch_size: int) -> tuple[Predictor, dict]:
-    """A trained model as a predictor, and what the report says about it."""
-    import hashlib
-    import json
+def short_names(predictors: list[NamedPredictor]) -> list[str]:
+    """The models' names where they tell the predictors apart (MCAP topics), else the labels."""
+    names = [p.name for p in predictors]
+    return names if len(set(names)) == len(names) else [p.label for p in predictors]
 
-    from topotraj.models.predictor import LearnedPredictor, load_model
-    from topotraj.toolkit.files import sha256_file
 
-    loaded = load_model(path, device)
-    run_dir = loaded.checkpoint.parent.parent
-    run_json = run_dir / "run.json"
-    meta = json.loads(run_json.read_text()) if run_json.exists() else {}
-    config = loaded.cfg.to_dict()
-    info = {
-        "run_dir": str(run_dir), "checkpoint": str(loaded.checkpoint), "checkpoint_sha256": sha256_file(loaded.checkpoint),
-        "epoch": loaded.epoch, "model": loaded.name, "profile": loaded.cfg.profile, "config": config,
-        "config_sha256": hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest(),
-        "train_stores": meta.get("stores", []), "device": device,
-    }
-    return LearnedPredictor.from_loaded(loaded, device, batch_size), info
+def run_eval(stores: list[ShardStore], predictors: list[NamedPredictor], config: EvalConfig) -> list[list[RecordingResult]]:
+    """results[p][s]: predictor p on store s; each store's samples are read once for all predictors.
+    A progress bar per predictor counts samples predicted (over every offset and repeat)."""
+    per_store = sum(1 if lv == 0 else config.repeats for lv in config.levels_m)
+    results: list[list[RecordingResult]] = [[] for _ in predictors]
+    total = sum(_samples(s) for s in stores) * per_store
+    with make_progress() as bars:
+        tasks = [bars.add_task(f"eval {p.label}", total=total) for p in predictors]
+        for s in stores:
+            batch = load_batch(s, config.num_points)
+            for p, task, out in zip(predictors, tasks, results):
+                out.append(evaluate_store(s, _counted(p, bars, task), config, batch))
+    return results
+
+
+def _counted(p: NamedPredictor, bars, task):
+    """``p.predict`` advancing ``task`` by each call's samples (and within a call, for trained models)."""
+    base = [bars.tasks[task].completed]
+    if p.learned is not None:
+        p.learned.progress = lambda done, n: bars.update(task, completed=base[0] + done)
+
+    def predict(batch):
+        out = p.predict(batch)
+        base[0] += len(batch)
+        bars.update(task, completed=base[0])
+        return out
+
+    return predict
+
+
+def _samples(store: ShardStore) -> int:
+    return int(store.array("t_ns").shape[0]) if "t_ns" in store.group else 0
+
+
+def print_reports(reports: list[dict], metric: str) -> None:
+    if len(reports) == 1:
+        rep = reports[0]
+        for rec in rep["recordings"]:
+            console.print(level_table(f"{rec['name']} — {rec['samples']} samples, {rep['label']}, metric {metric}", rec["perturbation"]))
+        if len(rep["recordings"]) > 1:
+            console.print(level_table(f"overall — {rep['samples']} samples, {rep['label']}, metric {metric}", rep["perturbation"]))
+        return
+    names = [rec["name"] for rec in reports[0]["recordings"]]
+    for j, name in enumerate(names):
+        per = [{**r, "label": r["label"], "metrics": r["recordings"][j]["perturbation"][0]["mean"],
+                "perturbation": r["recordings"][j]["perturbation"]} for r in reports]
+        console.print(comparison_table(f"{name} — {reports[0]['recordings'][j]['samples']} samples, metric {metric}", per))
+    if len(names) > 1:
+        console.print(comparison_table(f"overall — {reports[0]['samples']} samples, metric {metric}", reports))

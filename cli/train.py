@@ -10,6 +10,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from topotraj.models.config import MODEL_NAMES, PROFILES, load_config
+from topotraj.models.training.run import TrainRequest, TrainResult, train
 
 from ._common import console, err_console, user_errors
 
@@ -29,8 +30,6 @@ def train_command(
     device: str = typer.Option("cpu", "--device", help="cpu | cuda (| cuda:N)."),
 ) -> None:
     """Train a model on labelled LiDAR stores; every epoch writes checkpoints/last.pt (and best.pt)."""
-    from topotraj.models.training.run import TrainRequest, train
-
     sets = list(overrides or [])
     if model:
         sets.append(f"model.name={model}")
@@ -39,8 +38,14 @@ def train_command(
     if seed is not None:
         sets.append(f"train.seed={seed}")
     cfg = load_config(config, sets)
-    main = int(os.environ.get("RANK", "0")) == 0
     req = TrainRequest(data=list(data), out=out, cfg=cfg, val=list(val or []), resume=resume, device=device, until_epoch=until)
+    train_with_bars(req)
+
+
+def train_with_bars(req: TrainRequest) -> TrainResult:
+    """``train(req)`` with a progress bar per epoch and a line per finished epoch (rank 0 only)."""
+    cfg, out = req.cfg, req.out
+    main = int(os.environ.get("RANK", "0")) == 0
     bars = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                     TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, transient=False, disable=not main)
     task: dict[int, int] = {}
@@ -65,3 +70,4 @@ def train_command(
     if main:
         best = f"best val FDE {res.best_fde:.3f} m" if res.best_fde is not None else "no --val: best.pt = lowest training loss"
         console.print(f"done: {res.epochs_done} epochs in {out} ({best}); evaluate with: topotraj eval --model {out} --data STORES")
+    return res

@@ -96,34 +96,113 @@ class LearnedPredictor:
             raise StoreError(f"{store.path} labels {n} future waypoints, the model predicts {self.params.num_future}")
 
     @torch.no_grad()
-    def predict_inputs(self, inputs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """Modes (N, K, T, 2) metres and probabilities (N, K) for arrays from :func:`input_batch`."""
+    def _forward(self, inputs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
         x = to_model_input({k: torch.from_numpy(v) for k, v in inputs.items()}, self.device)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         with torch.autocast(self.device.type, dtype=self.amp_dtype or torch.bfloat16, enabled=self.amp_dtype is not None):
-            out = self.model(x)
-        modes, probs = self.model.modes(out)
+            return self.model(x)
+
+    @torch.no_grad()
+    def predict_inputs(self, inputs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Modes (N, K, T, 2) metres and probabilities (N, K) for arrays from :func:`input_batch`."""
+        modes, probs = self.model.modes(self._forward(inputs))
         return modes.float().cpu().numpy(), probs.float().cpu().numpy()
 
+    def _inputs(self, batch: EvalBatch, rows: slice | np.ndarray) -> dict[str, np.ndarray]:
+        if batch.store is None or batch.keyframe is None:
+            raise ValueError("a learned predictor reads the BEV: the EvalBatch needs its store and keyframe rows")
+        bev = read_bev_rows(batch.store, batch.keyframe[rows])
+        return input_batch(bev, batch.route_past[rows], batch.route[rows], batch.past[rows], self.grid, self.params, self.past_channel)
+
     def __call__(self, batch: EvalBatch) -> Prediction:
-        if batch.store is None or batch.index is None:
-            raise ValueError("a learned predictor reads the BEV: the EvalBatch needs its store and sample index")
-        store = batch.store
-        self.check_store(store)
-        kf = store.read("sample_keyframe")[batch.index]
-        bev_array = store.array("bev")
+        if batch.store is None:
+            raise ValueError("a learned predictor reads the BEV: the EvalBatch needs its store and keyframe rows")
+        self.check_store(batch.store)
         modes, probs = [], []
         n = len(batch)
         for a in range(0, n, self.batch_size):
             rows = slice(a, min(a + self.batch_size, n))
-            k = kf[rows]
-            lo, hi = int(k.min()), int(k.max()) + 1
-            bev = bev_array[lo:hi][k - lo]  # samples are (nearly) consecutive keyframes: one contiguous read
-            inputs = input_batch(bev, batch.route_past[rows], batch.route[rows], batch.past[rows], self.grid, self.params, self.past_channel)
-            m, p = self.predict_inputs(inputs)
+            m, p = self.predict_inputs(self._inputs(batch, rows))
             modes.append(m)
             probs.append(p)
             if self.progress:
                 self.progress(rows.stop, n)
         return Prediction(np.concatenate(modes), np.concatenate(probs))
+
+    @torch.no_grad()
+    def overlays(self, batch: EvalBatch) -> dict[str, np.ndarray]:
+        """What the model sees of the road, for pictures: ``heatmap`` (N, h, w), the waypoint heatmaps'
+        maximum clipped to [0, 1], and ``road`` (N, h, w), the road-mask probability — at the
+        model's target scale, for the models that predict them (empty dict otherwise)."""
+        found: dict[str, list[np.ndarray]] = {}
+        for a in range(0, len(batch), self.batch_size):
+            out = self._forward(self._inputs(batch, slice(a, min(a + self.batch_size, len(batch)))))
+            if out.get("heatmap") is not None:
+                found.setdefault("heatmap", []).append(out["heatmap"].float().amax(dim=1).clamp(0, 1).cpu().numpy())
+            if out.get("road_logits") is not None:
+                found.setdefault("road", []).append(torch.sigmoid(out["road_logits"].float())[:, 0].cpu().numpy())
+        return {k: np.concatenate(v) for k, v in found.items()}
+
+
+def read_bev_rows(store: ShardStore, keyframes: np.ndarray) -> np.ndarray:
+    """BEV (N, 3, H, W) uint8 of ``keyframes``: one contiguous read when they are (nearly) consecutive,
+    as evaluation and prediction batches are; row by row when they are scattered (picture selections)."""
+    arr = store.array("bev")
+    k = np.asarray(keyframes, np.int64)
+    lo, hi = int(k.min()), int(k.max()) + 1
+    if hi - lo <= 2 * len(k) + 8:
+        return arr[lo:hi][k - lo]
+    return np.stack([arr[int(i)] for i in k])
+
+
+@dataclass
+class NamedPredictor:
+    """A predictor as the commands use it: what to call, what to call it, what the report says of it.
+
+    Attributes:
+        name: the model's name ("const-vel", "route", "topotraj", "mtp", …).
+        label: the name shown in tables and pictures; names the run folder for trained models.
+        predict: EvalBatch → Prediction.
+        run: for trained models, the report's ``model_run`` entry (checkpoint, config, data hashes).
+        learned: the :class:`LearnedPredictor` behind ``predict``, for overlays and progress.
+    """
+
+    name: str
+    label: str
+    predict: Callable[[EvalBatch], Prediction]
+    run: dict | None = None
+    learned: LearnedPredictor | None = None
+
+
+def open_predictor(spec: str, device: str = "cpu", batch_size: int = 64) -> NamedPredictor:
+    """``spec`` is a non-learned predictor's name or a run folder / checkpoint of ``topotraj train``."""
+    from topotraj.models.nonlearned import NONLEARNED, predict
+
+    if spec in NONLEARNED:
+        return NamedPredictor(spec, spec, lambda b: predict(spec, b.past, b.route_past, b.route))
+    if not Path(spec).exists():
+        raise StoreError(f"--model {spec!r} is neither a predictor ({', '.join(NONLEARNED)}) nor an existing run folder or checkpoint")
+    loaded = load_model(spec, device)
+    learned = LearnedPredictor.from_loaded(loaded, device, batch_size)
+    return NamedPredictor(loaded.name, f"{loaded.name} ({spec})", learned, run_info(loaded, device), learned)
+
+
+def run_info(loaded: LoadedModel, device: str) -> dict:
+    """The report's ``model_run`` entry: which run, checkpoint and config, with their SHA-256, and the
+    stores it was trained on."""
+    import hashlib
+    import json
+
+    from topotraj.toolkit.files import sha256_file
+
+    run_dir = loaded.checkpoint.parent.parent
+    run_json = run_dir / "run.json"
+    meta = json.loads(run_json.read_text()) if run_json.exists() else {}
+    config = loaded.cfg.to_dict()
+    return {
+        "run_dir": str(run_dir), "checkpoint": str(loaded.checkpoint), "checkpoint_sha256": sha256_file(loaded.checkpoint),
+        "epoch": loaded.epoch, "model": loaded.name, "profile": loaded.cfg.profile, "config": config,
+        "config_sha256": hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest(),
+        "train_stores": meta.get("stores", []), "device": device,
+    }

@@ -57,14 +57,25 @@ def test_ingest_reference_csv_and_inspect(tmp_path):
     assert "valid" in out and "track" in out and "366" in out
 
 
-def test_demo_runs_end_to_end(tmp_path):
-    out = topotraj("demo", "--out", tmp_path / "demo", "--length-m", "200").stdout
-    for model in ("const-vel", "route"):
-        rep = json.loads((tmp_path / "demo" / f"report-{model}.json").read_text())
-        assert schema_errors("eval-report", rep) == [] and rep["samples"] > 40
-    png = (tmp_path / "demo" / "samples.png").read_bytes()
-    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
-    assert "eval route" in out
+def test_demo_runs_end_to_end_at_a_reduced_size(tmp_path):
+    """The demo path — synth two drives, build-map, ingest, train lite, eval, pictures, plot, MCAP —
+    on short drives and one epoch (the full default is measured in README, not here)."""
+    demo = tmp_path / "demo"
+    out = topotraj("demo", "--out", demo, "--length-m", "160", "--test-length-m", "120", "--epochs", "1",
+                   "--pictures", "2").stdout
+    for model in ("topotraj", "const-vel", "route"):
+        rep = json.loads((demo / f"report-{model}.json").read_text())
+        assert schema_errors("eval-report", rep) == [] and rep["samples"] > 20
+        assert [lv["offset_m"] for lv in rep["perturbation"]] == [0, 1]
+    assert json.loads((demo / "report-topotraj.json").read_text())["model_run"]["epoch"] == 1
+    for png in (demo / "offsets.png", demo / "pictures" / "overview.png"):
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    assert len(list((demo / "pictures").glob("0*.png"))) == 2
+    assert (demo / "predictions.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n"
+    assert "verdict" in out and "baselines" in out
+    # a second demo in the same folder reuses the finished run instead of failing
+    again = topotraj("demo", "--out", demo, "--length-m", "160", "--test-length-m", "120", "--epochs", "1", "--pictures", "2")
+    assert "verdict" in again.stdout
 
 
 def test_bad_input_is_one_line_without_traceback(tmp_path):

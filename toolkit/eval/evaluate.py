@@ -14,6 +14,7 @@ from typing import Callable, Literal
 import numpy as np
 
 from ..errors import StoreError
+from ..labels.rasters import join_past_future
 from ..labels.route import shift_route_perpendicular, shift_route_x
 from ..shards.store import ShardStore
 from . import metrics
@@ -24,28 +25,38 @@ PerturbMode = Literal["lateral", "perpendicular"]
 
 @dataclass
 class EvalBatch:
-    """The fields of N samples a predictor may read (ego metres; NaN pads).
+    """The fields of N samples (or keyframes) a predictor may read (ego metres; NaN pads).
 
     Attributes:
         past: (N, P, 2) previous keyframes, nearest first.
         route: (N, R, 2) local route ahead (possibly perturbed).
         route_past: (N, R, 2) local route behind, nearest first (perturbed with ``route``).
-        future: (N, F, 2) ground truth — for scoring, never for predicting.
-        store: the store these samples come from, for predictors that read more (BEV, masks).
-        index: (N,) sample rows in ``store``.
+        future: (N, F, 2) ground truth — for scoring, never for predicting; None in ``predict``.
+        store: the store these rows come from, for predictors that read more (the BEV).
+        index: (N,) sample rows in ``store`` (None in ``predict``, which works on keyframes).
+        keyframe: (N,) keyframe rows in ``store`` (``keyframes/*`` and ``bev``) of each row.
         route_offset_m: (N,) the lateral offset applied to the route.
     """
 
     past: np.ndarray
     route: np.ndarray
     route_past: np.ndarray
-    future: np.ndarray
+    future: np.ndarray | None = None
     store: ShardStore | None = None
     index: np.ndarray | None = None
+    keyframe: np.ndarray | None = None
     route_offset_m: np.ndarray | None = None
 
     def __len__(self) -> int:
-        return len(self.future)
+        return len(self.past)
+
+    def take(self, rows: np.ndarray | slice) -> "EvalBatch":
+        """The batch restricted to ``rows``."""
+        def pick(a):
+            return None if a is None else a[rows]
+
+        return EvalBatch(self.past[rows], self.route[rows], self.route_past[rows], pick(self.future), self.store,
+                         pick(self.index), pick(self.keyframe), pick(self.route_offset_m))
 
 
 Predictor = Callable[[EvalBatch], Prediction]
@@ -63,11 +74,19 @@ class EvalConfig:
 
 @dataclass
 class RecordingResult:
+    """One predictor on one recording.
+
+    Attributes:
+        by_level: route offset → one ``{metric: mean}`` per repeat.
+        rows: one dict per sample, level and repeat (the per-sample CSV).
+        first: the batch and prediction of the first level's first repeat (pictures, MCAP export).
+    """
+
     name: str
     samples: int
-    # level → list over repeats of {metric: value}
     by_level: dict[float, list[dict[str, float]]] = field(default_factory=dict)
     rows: list[dict] = field(default_factory=list)
+    first: tuple[EvalBatch, Prediction] | None = None
 
 
 def load_batch(store: ShardStore, num_points: int) -> EvalBatch:
@@ -84,6 +103,7 @@ def load_batch(store: ShardStore, num_points: int) -> EvalBatch:
         future=future,
         store=store,
         index=np.arange(len(future)),
+        keyframe=store.read("sample_keyframe"),
     )
 
 
@@ -99,7 +119,7 @@ def perturb(batch: EvalBatch, offset_m: float, rng: np.random.Generator, mode: P
         route = np.empty_like(batch.route, dtype=np.float64)
         route_past = np.empty_like(batch.route_past, dtype=np.float64)
         for i in range(n):  # the normal differs per vertex; one polyline per sample
-            joined = np.vstack([batch.route_past[i][::-1], batch.route[i]])
+            joined = join_past_future(batch.route_past[i], batch.route[i])
             shifted = shift_route_perpendicular(joined, off[i])
             r = batch.route_past.shape[1]
             route_past[i] = shifted[:r][::-1]
@@ -113,20 +133,24 @@ def _rng(seed: int, store_name: str, level: float, repeat: int) -> np.random.Gen
     return np.random.default_rng([seed, key])
 
 
-def evaluate_store(store: ShardStore, predictor: Predictor, config: EvalConfig) -> RecordingResult:
-    batch = load_batch(store, config.num_points)
+def evaluate_store(store: ShardStore, predictor: Predictor, config: EvalConfig, batch: EvalBatch | None = None) -> RecordingResult:
+    """Score ``predictor`` on every labelled sample of ``store`` at each route offset of ``config``
+    (``batch``: the store's samples when already loaded, to share one read among predictors)."""
+    batch = batch if batch is not None else load_batch(store, config.num_points)
     res = RecordingResult(name=store.name, samples=len(batch))
     if len(batch) == 0:
         return res
+    t_ns = store.read("t_ns")
     for level in config.levels_m:
         repeats = 1 if level == 0 else config.repeats
         res.by_level[level] = []
         for r in range(repeats):
             b = perturb(batch, level, _rng(config.seed, store.name, level, r), config.perturb_mode)
             pred = predictor(b)
+            if res.first is None:
+                res.first = (b, pred)
             rows = metrics.per_sample(pred.modes, pred.probs, b.future, config.variant)
             res.by_level[level].append({k: float(np.mean(v)) for k, v in rows.items()})
-            t_ns = store.read("t_ns")
             for i in range(len(b)):
                 row = {"recording": store.name, "sample": i, "t_ns": int(t_ns[i]), "offset_m": level, "repeat": r,
                        "route_offset_m": float(b.route_offset_m[i])}

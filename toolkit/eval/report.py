@@ -28,9 +28,10 @@ def _perturbation(results: list[RecordingResult], config: EvalConfig) -> list[di
 
 
 def build_report(model: str, data: str, results: list[RecordingResult], config: EvalConfig,
-                 model_run: dict | None = None) -> dict:
+                 model_run: dict | None = None, label: str | None = None) -> dict:
     """The report dict. ``metrics`` are at the unperturbed level (or the first level given).
-    ``model_run``: for a trained model, its run folder, checkpoint, epoch, config and data hashes."""
+    ``model_run``: for a trained model, its run folder, checkpoint, epoch, config and data hashes;
+    ``label``: the name shown in tables and plots (default: ``model``)."""
     perturbation = _perturbation(results, config)
     base = next((p for p in perturbation if p["offset_m"] == 0.0), perturbation[0] if perturbation else None)
     recordings = []
@@ -46,6 +47,7 @@ def build_report(model: str, data: str, results: list[RecordingResult], config: 
         "tool_version": TOOL_VERSION,
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "model": model,
+        "label": label or model,
         "data": data,
         "metric_variant": config.variant,
         "seed": config.seed,
@@ -60,6 +62,21 @@ def build_report(model: str, data: str, results: list[RecordingResult], config: 
     return report
 
 
+def build_comparison(reports: list[dict]) -> dict:
+    """Several predictors' reports on the same data as one document (``eval-comparison`` schema)."""
+    first = reports[0]
+    return {
+        "kind": "topotraj-eval-comparison",
+        "schema_version": 1,
+        "tool_version": TOOL_VERSION,
+        "created": first["created"],
+        "data": first["data"],
+        "metric_variant": first["metric_variant"],
+        "models": [r["label"] for r in reports],
+        "reports": reports,
+    }
+
+
 def write_report(report: dict, path: Path | str) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -67,10 +84,14 @@ def write_report(report: dict, path: Path | str) -> Path:
     return path
 
 
-def write_rows_csv(results: list[RecordingResult], path: Path | str) -> Path:
-    """One line per sample, level and repeat, with every per-sample metric."""
+def write_rows_csv(results: list[RecordingResult], path: Path | str, models: list[str] | None = None) -> Path:
+    """One line per sample, level and repeat, with every per-sample metric; with ``models`` (one name
+    per result) a leading ``model`` column tells the predictors apart."""
     path = Path(path)
-    rows = [row for r in results for row in r.rows]
+    if models is None:
+        rows = [row for r in results for row in r.rows]
+    else:
+        rows = [{"model": m, **row} for m, r in zip(models, results) for row in r.rows]
     keys: list[str] = []
     for row in rows:
         keys.extend(k for k in row if k not in keys)

@@ -81,6 +81,38 @@ def _pad(rows: np.ndarray, length: int) -> np.ndarray:
     return out
 
 
+def keyframe_context(
+    poses: np.ndarray, match_index: np.ndarray, route_xy: np.ndarray, ranks: np.ndarray, params: LabelParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What a predictor may know at keyframes ``ranks``: (past, route, route_past), ego metres, float32.
+
+    The one definition used by labelling (samples) and by ``predict`` (every keyframe, also those
+    without a future).
+
+    Args:
+        poses: (K, 3) every keyframe's UTM x, y (m), yaw (rad).
+        match_index: (K,) matched map vertex of each keyframe (:func:`track_along_route`).
+        route_xy: (M, 2) the map polyline, UTM.
+        ranks: (n,) keyframes to build.
+
+    Returns:
+        past (n, P, 2) previous keyframes nearest first; route (n, R, 2) ahead of the matched vertex;
+        route_past (n, R, 2) behind it, nearest first — all NaN-padded.
+    """
+    n, p, r = len(ranks), params.num_past, params.route.points
+    past = np.empty((n, p, 2), np.float32)
+    route = np.empty((n, r, 2), np.float32)
+    route_past = np.empty((n, r, 2), np.float32)
+    kxy = poses[:, :2]
+    for i, rank in enumerate(np.asarray(ranks, np.int64)):
+        pose = poses[rank]
+        past[i] = _pad(world_to_ego(kxy[max(rank - p, 0) : rank][::-1], pose), p)
+        ahead, behind = local_route(route_xy, int(match_index[rank]), pose, r)
+        route[i] = _pad(ahead, r)
+        route_past[i] = _pad(behind, r)
+    return past, route, route_past
+
+
 def build_labels(track: PoseTrack, route_xy: np.ndarray, params: LabelParams = LabelParams()) -> SampleLabels:
     """Keyframes of ``track`` and their labels against the map polyline ``route_xy`` (M, 2, UTM).
 
@@ -99,19 +131,12 @@ def build_labels(track: PoseTrack, route_xy: np.ndarray, params: LabelParams = L
             break
         keep.append(rank)
     keep_a = np.asarray(keep, dtype=np.int64)
-    n, f, p, r = len(keep_a), params.num_future, params.num_past, params.route.points
+    n, f = len(keep_a), params.num_future
     future = np.empty((n, f, 2), np.float32)
-    past = np.empty((n, p, 2), np.float32)
-    route = np.empty((n, r, 2), np.float32)
-    route_past = np.empty((n, r, 2), np.float32)
     kxy = poses[:, :2]
     for i, rank in enumerate(keep_a):
-        pose = poses[rank]
-        future[i] = world_to_ego(kxy[rank + first_future : rank + first_future + f], pose)
-        past[i] = _pad(world_to_ego(kxy[max(rank - p, 0) : rank][::-1], pose), p)
-        ahead, behind = local_route(route_xy, int(rt.index[rank]), pose, r)
-        route[i] = _pad(ahead, r)
-        route_past[i] = _pad(behind, r)
+        future[i] = world_to_ego(kxy[rank + first_future : rank + first_future + f], poses[rank])
+    past, route, route_past = keyframe_context(poses, rt.index, route_xy, keep_a, params)
     stats = {
         "frames": int(len(track)),
         "keyframes": int(len(kf)),

@@ -1,0 +1,202 @@
+"""Predict at every keyframe of a store, where there is no ground truth yet.
+
+    store (keyframe poses, BEV) + map ──labels.keyframe_context──▶ EvalBatch chunks ──predictor──▶ sinks
+
+Works chunk by chunk: memory is bounded by the chunk size, whatever the recording's length. The
+inputs are built by the same function labelling uses (:func:`keyframe_context`), so a keyframe that
+is also a sample gets exactly the inputs evaluation gives it. Sinks write a zarr store, a CSV or a
+JSON file as the chunks arrive.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Callable, Iterator, Protocol
+
+import numpy as np
+
+from .errors import StoreError
+from .eval.evaluate import EvalBatch, Predictor
+from .eval.prediction import Prediction
+from .ingest import check_map_near, map_attrs, map_in_crs
+from .labels.route import track_along_route
+from .labels.samples import LabelParams, keyframe_context
+from .maps.topomap import TopoMap
+from .shards.store import ShardStore
+from .version import TOOL_VERSION
+
+PREDICTIONS_KIND = "topotraj-predictions"
+FORMATS = (".zarr", ".csv", ".json")
+
+
+def keyframe_batches(store: ShardStore, topomap: TopoMap, chunk: int = 256) -> Iterator[EvalBatch]:
+    """Every keyframe of ``store`` in order, ``chunk`` at a time, with its past and local route
+    against ``topomap`` (``future`` is None: nothing here looks ahead)."""
+    poses = store.read("keyframes/pose")
+    if len(poses) == 0:
+        raise StoreError(f"{store.path} has no keyframes; nothing to predict")
+    params = LabelParams.from_dict(store.attrs["label_params"])
+    route_xy = map_in_crs(topomap, store.attrs["crs"])
+    check_map_near(poses[:, :2], route_xy, str(store.path), topomap.meta.get("path", "the map"))
+    match = track_along_route(poses[:, :2], route_xy, params.route).index
+    for a in range(0, len(poses), chunk):
+        ranks = np.arange(a, min(a + chunk, len(poses)))
+        past, route, route_past = keyframe_context(poses, match, route_xy, ranks, params)
+        yield EvalBatch(past=past, route=route, route_past=route_past, store=store, keyframe=ranks)
+
+
+class Sink(Protocol):
+    def write(self, batch: EvalBatch, pred: Prediction) -> None: ...
+    def close(self) -> None: ...
+    def abort(self) -> None: ...
+
+
+def header(store: ShardStore, topomap: TopoMap, model: str, model_run: dict | None) -> dict:
+    """What every prediction file says about itself."""
+    return {
+        "kind": PREDICTIONS_KIND, "tool_version": TOOL_VERSION, "model": model, "model_run": model_run,
+        "store": str(store.path), "source": store.attrs.get("source", {}), "map": map_attrs(topomap),
+        "crs": store.attrs.get("crs"), "keyframes": int(store.array("keyframes/t_ns").shape[0]),
+        "frame": "ego metres of each keyframe: x right, y forward; pose is UTM x, y (m), yaw (rad, 0 = east, CCW)",
+    }
+
+
+def _rows(batch: EvalBatch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    store, kf = batch.store, batch.keyframe
+    assert store is not None and kf is not None
+    lo, hi = int(kf.min()), int(kf.max()) + 1
+    return kf, store.array("keyframes/t_ns")[lo:hi][kf - lo], store.array("keyframes/pose")[lo:hi][kf - lo]
+
+
+class ZarrSink:
+    """A zarr v3 group: ``keyframe`` (K,), ``t_ns`` (K,), ``pose`` (K, 3), ``modes`` (K, M, T, 2)
+    float32 ego metres, ``probs`` (K, M) float32; attributes from :func:`header`."""
+
+    def __init__(self, path: Path, meta: dict):
+        import zarr
+
+        self.path, self.meta, self.count = path, meta, int(meta["keyframes"])
+        self.tmp = path.with_name(path.name + ".partial")
+        self.group = zarr.open_group(str(self.tmp), mode="w", zarr_format=3)
+        self.group.attrs.update({**meta, "complete": False})
+
+    def write(self, batch: EvalBatch, pred: Prediction) -> None:
+        kf, t_ns, pose = _rows(batch)
+        if "modes" not in self.group:
+            _, m, t, _ = pred.modes.shape
+            for name, dtype, tail in (("keyframe", "int64", ()), ("t_ns", "int64", ()), ("pose", "float64", (3,)),
+                                      ("modes", "float32", (m, t, 2)), ("probs", "float32", (m,))):
+                self.group.create_array(name, shape=(self.count, *tail), dtype=dtype, chunks=(min(1024, self.count), *tail))
+        a, b = int(kf[0]), int(kf[-1]) + 1
+        for name, value in (("keyframe", kf), ("t_ns", t_ns), ("pose", pose), ("modes", pred.modes), ("probs", pred.probs)):
+            self.group[name][a:b] = value
+
+    def close(self) -> None:
+        import shutil
+
+        self.group.attrs["complete"] = True
+        if self.path.exists():
+            shutil.rmtree(self.path)
+        self.tmp.rename(self.path)
+
+    def abort(self) -> None:
+        import shutil
+
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+class CsvSink:
+    """One line per keyframe and mode: keyframe, t_ns, UTM pose, mode, probability, x0, y0, … (ego m)."""
+
+    def __init__(self, path: Path, meta: dict):
+        self.path, self.tmp = path, path.with_name(f".{path.name}.partial")
+        self.file = open(self.tmp, "w", newline="")
+        self.out = csv.writer(self.file)
+        self.wrote_header = False
+
+    def write(self, batch: EvalBatch, pred: Prediction) -> None:
+        kf, t_ns, pose = _rows(batch)
+        t = pred.modes.shape[2]
+        if not self.wrote_header:
+            self.out.writerow(["keyframe", "t_ns", "utm_x", "utm_y", "yaw_rad", "mode", "prob",
+                               *[f"{c}{i}" for i in range(t) for c in "xy"]])
+            self.wrote_header = True
+        for i in range(len(kf)):
+            for k in np.argsort(-pred.probs[i], kind="stable"):
+                self.out.writerow([int(kf[i]), int(t_ns[i]), f"{pose[i, 0]:.3f}", f"{pose[i, 1]:.3f}", f"{pose[i, 2]:.6f}",
+                                   int(k), f"{pred.probs[i, k]:.6f}", *(f"{v:.3f}" for v in pred.modes[i, k].ravel())])
+
+    def close(self) -> None:
+        self.file.close()
+        self.tmp.replace(self.path)
+
+    def abort(self) -> None:
+        self.file.close()
+        self.tmp.unlink(missing_ok=True)
+
+
+class JsonSink:
+    """``{header…, "predictions": [{keyframe, t_ns, pose, modes, probs}, …]}``, written as it goes."""
+
+    def __init__(self, path: Path, meta: dict):
+        self.path, self.tmp = path, path.with_name(f".{path.name}.partial")
+        self.file = open(self.tmp, "w")
+        head = json.dumps(meta, indent=1)
+        self.file.write(head[:-1].rstrip() + ',\n "predictions": [\n')
+        self.first = True
+
+    def write(self, batch: EvalBatch, pred: Prediction) -> None:
+        kf, t_ns, pose = _rows(batch)
+        for i in range(len(kf)):
+            item = {"keyframe": int(kf[i]), "t_ns": int(t_ns[i]), "pose": [round(float(v), 6) for v in pose[i]],
+                    "modes": np.round(pred.modes[i], 3).tolist(), "probs": np.round(pred.probs[i], 6).tolist()}
+            self.file.write(("" if self.first else ",\n") + "  " + json.dumps(item))
+            self.first = False
+
+    def close(self) -> None:
+        self.file.write("\n ]\n}\n")
+        self.file.close()
+        self.tmp.replace(self.path)
+
+    def abort(self) -> None:
+        self.file.close()
+        self.tmp.unlink(missing_ok=True)
+
+
+def open_sink(path: Path, meta: dict) -> Sink:
+    """The sink for ``path``'s suffix (.zarr, .csv or .json)."""
+    sinks = {".zarr": ZarrSink, ".csv": CsvSink, ".json": JsonSink}
+    if path.suffix not in sinks:
+        raise StoreError(f"-o {path}: predictions are written as {', '.join(FORMATS)}; pick one of these suffixes")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return sinks[path.suffix](path, meta)
+
+
+def predict_store(
+    store: ShardStore, topomap: TopoMap, predictor: Predictor, sinks: list[Sink], chunk: int = 256,
+    on_chunk: Callable[[EvalBatch, Prediction], None] | None = None, progress: Callable[[int, int], None] | None = None,
+) -> int:
+    """Predict every keyframe of ``store`` and hand each chunk to ``sinks`` (and ``on_chunk``).
+    Returns the number of keyframes predicted. Sinks are closed when all went well, and dropped
+    (no partial file left) when anything failed or was interrupted."""
+    total = int(store.array("keyframes/t_ns").shape[0])
+    done = 0
+    try:
+        for batch in keyframe_batches(store, topomap, chunk):
+            pred = predictor(batch)
+            for sink in sinks:
+                sink.write(batch, pred)
+            if on_chunk is not None:
+                on_chunk(batch, pred)
+            done += len(batch)
+            if progress is not None:
+                progress(done, total)
+    except BaseException:
+        for sink in sinks:
+            sink.abort()
+        raise
+    for sink in sinks:
+        sink.close()
+    return done
