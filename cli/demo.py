@@ -23,9 +23,9 @@ from topotraj.toolkit.eval.pictures import PicturedModel, write_pictures
 from topotraj.toolkit.eval.plots import offset_plot
 from topotraj.toolkit.eval.report import build_report, write_report, write_rows_csv
 from topotraj.toolkit.export.recording import export_results
-from topotraj.toolkit.ingest import IngestOptions, ingest_recording, load_map
+from topotraj.toolkit.ingest import IngestOptions, ingest_recording
+from topotraj.toolkit.maps.io import load_map, write_map
 from topotraj.toolkit.maps.build import build_map
-from topotraj.toolkit.maps.io import write_map
 from topotraj.toolkit.synth.synthesise import SynthRequest, synthesise
 
 from ._common import console, user_errors

@@ -9,10 +9,12 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from topotraj.toolkit.ingest import IngestFailure, IngestOptions, IngestResult, ingest_many, load_map
+from topotraj.toolkit.ingest import IngestFailure, IngestOptions, IngestResult, ingest_many
+from topotraj.toolkit.maps.io import load_map
 from topotraj.toolkit.labels.samples import LabelParams
 from topotraj.toolkit.maps.build import resolve_crs
 from topotraj.toolkit.relabel import relabel_store
+from topotraj.toolkit.sources import SourceOptions
 from topotraj.toolkit.shards.store import find_stores
 
 from ._common import console, err_console, fail, user_errors
@@ -53,9 +55,8 @@ def ingest_command(
         labels=_label_params(keyframe_spacing, include_current),
         overwrite=overwrite,
         lidar=not no_lidar,
-        source_options={"use_calib": not no_calib, "sensor_height_m": sensor_height, **{
-            k: v for k, v in {"lidar_topic": lidar_topic, "pose_topic": pose_topic, "imu_topic": imu_topic,
-                              "frame": frame, "intensity_max": intensity_max, "crs": crs}.items() if v is not None}},
+        source_options=SourceOptions(use_calib=not no_calib, sensor_height_m=sensor_height, crs=crs, lidar_topic=lidar_topic,
+                                     pose_topic=pose_topic, imu_topic=imu_topic, frame=frame, intensity_max=intensity_max),
     )
     with make_progress() as bars:
         tasks: dict[tuple[str, str], int] = {}

@@ -8,13 +8,14 @@ from typing import Optional
 import typer
 
 from topotraj.models.nonlearned import NONLEARNED
-from topotraj.models.predictor import open_predictor
+from topotraj.models.predictor import NamedPredictor, open_predictor
 from topotraj.toolkit.errors import StoreError
-from topotraj.toolkit.ingest import IngestOptions, ingest_recording, load_map
-from topotraj.toolkit.labels.samples import LabelParams
+from topotraj.toolkit.ingest import IngestOptions, ingest_recording
+from topotraj.toolkit.maps.io import load_map
 from topotraj.toolkit.predict import FORMATS, header, open_sink, predict_store
 from topotraj.toolkit.shards.layout import STORE_SUFFIX
 from topotraj.toolkit.shards.store import ShardStore
+from topotraj.toolkit.sources import SourceOptions
 
 from ._common import console, fail, user_errors
 from .progress import make_progress, stage_bars
@@ -51,7 +52,8 @@ def predict_command(
     if is_store:
         store = ShardStore(source)
     else:
-        store = _ingest(source, work or out.with_name(out.stem + "-store"), predictor, {"lidar_topic": lidar_topic, "pose_topic": pose_topic})
+        store = _ingest(source, work or out.with_name(out.stem + "-store"), predictor,
+                        SourceOptions(lidar_topic=lidar_topic, pose_topic=pose_topic))
     if predictor.learned is not None:
         predictor.learned.check_store(store)
     exporter = None
@@ -83,13 +85,11 @@ def _store_map(store: Path) -> Path | None:
     return path if path is not None and path.exists() else None
 
 
-def _ingest(source: Path, work: Path, predictor, source_options: dict) -> ShardStore:
+def _ingest(source: Path, work: Path, predictor: NamedPredictor, source_options: SourceOptions) -> ShardStore:
     """Ingest ``source`` (BEV, no labels) on the model's grid and keyframe spacing."""
-    options = IngestOptions(source_options={k: v for k, v in source_options.items() if v is not None})
+    options = IngestOptions(source_options=source_options)
     if predictor.learned is not None:
-        p = predictor.learned.params
-        options = IngestOptions(grid=predictor.learned.grid, labels=LabelParams.from_dict(p.to_dict()),
-                                source_options=options.source_options)
+        options = IngestOptions(grid=predictor.learned.grid, labels=predictor.learned.params, source_options=source_options)
     with stage_bars(source.name) as progress:
         res = ingest_recording(source, work, None, options, progress)
     if not ShardStore(res.store).has_bev and predictor.learned is not None:

@@ -12,6 +12,7 @@ import numpy as np
 
 from topotraj.toolkit.eval.prediction import Prediction
 from topotraj.toolkit.geo import interpolate_at
+from topotraj.toolkit.labels.rasters import join_past_future
 
 
 @dataclass(frozen=True)
@@ -70,7 +71,7 @@ def follow_route(
     for b in range(len(route)):  # R ≤ 100 points each; the per-sample work is a projection
         behind = route_past[b][~np.isnan(route_past[b]).any(axis=1)]
         ahead = route[b][~np.isnan(route[b]).any(axis=1)]
-        poly = np.vstack([behind[::-1], ahead])
+        poly = join_past_future(behind, ahead)
         if len(poly) < 2:
             out[b] = np.column_stack([np.zeros(spacing.count), spacing.distances_m])
             continue

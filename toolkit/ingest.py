@@ -6,31 +6,25 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
+from pathlib import Path
 
 import numpy as np
 
-from .errors import MapError, StoreError
-from .geo import wgs84_to_utm
+from .errors import StoreError
 from .grid import PAPER_GRID, BevGrid
-from .labels.arrays import label_arrays
 from .labels.keyframes import select_keyframes
-from .labels.samples import LabelParams, build_labels
+from .labels.labelling import keyframe_arrays, label_track
+from .labels.samples import LabelParams
+from .maps.io import load_map, map_attrs  # noqa: F401  (load_map: also part of this module's API)
 from .maps.topomap import TopoMap
+from .progress import Progress
 from .shards import layout
 from .shards.store import begin_store, create_array, finish_store, is_complete, store_path, write_arrays
-from .sources import open_recording
+from .sources import SourceOptions, open_recording
 from .sources.sync import DEFAULT_MAX_GAP_NS, poses_at
 from .track import PoseTrack
 from .version import TOOL_VERSION
-
-Progress = Callable[[str, int, int], None]
-"""progress(stage, done, total): called as work advances; the CLI draws bars from it."""
-
-MAP_FAR_M = 50.0
-"""A map whose nearest vertex is farther than this from the median keyframe is the wrong map."""
-
 
 @dataclass
 class IngestOptions:
@@ -38,7 +32,10 @@ class IngestOptions:
     labels: LabelParams = field(default_factory=LabelParams)
     overwrite: bool = False
     lidar: bool = True  # rasterise the LiDAR into ``bev`` when the recording has one
-    source_options: dict = field(default_factory=dict)
+    source_options: SourceOptions = field(default_factory=SourceOptions)
+
+    def __post_init__(self) -> None:
+        self.source_options = SourceOptions.coerce(self.source_options)
 
 
 @dataclass
@@ -50,55 +47,6 @@ class IngestResult:
     stats: dict
 
 
-def map_in_crs(topomap: TopoMap, crs: str) -> np.ndarray:
-    """The map's vertices (M, 2) in ``crs`` (re-projected from WGS84 when the map used another zone)."""
-    if topomap.crs == crs:
-        return np.asarray(topomap.xy, np.float64)
-    if not crs.upper().startswith("EPSG:"):
-        raise MapError(
-            f"the recording's poses are in a local frame ({crs}: /tf or odometry, no GNSS), so a map in "
-            f"{topomap.crs} cannot be placed on them; record NavSatFix or pass --pose-topic with a GNSS topic"
-        )
-    return wgs84_to_utm(topomap.latlon[:, 0], topomap.latlon[:, 1], crs)
-
-
-def check_map_near(track_xy: np.ndarray, route_xy: np.ndarray, source: str, map_name: str) -> None:
-    """Raise :class:`MapError` when the map does not run along the drive at all."""
-    probe = track_xy[:: max(1, len(track_xy) // 50)]
-    d = np.min(np.hypot(probe[:, None, 0] - route_xy[None, :, 0], probe[:, None, 1] - route_xy[None, :, 1]), axis=1)
-    if np.median(d) > MAP_FAR_M:
-        raise MapError(
-            f"map {map_name} is {np.median(d):.0f} m (median) from the drive {source}; pass the map clicked for this drive"
-        )
-
-
-def label_track(
-    track: PoseTrack, topomap: TopoMap, params: LabelParams, grid: BevGrid, where: str, progress: Progress | None
-) -> tuple[dict[str, np.ndarray], dict]:
-    """(per-sample label arrays, label statistics) of ``track`` against ``topomap``."""
-    route_xy = map_in_crs(topomap, track.crs)
-    check_map_near(track.xy, route_xy, where, topomap.meta.get("path", "the map"))
-    labels = build_labels(track, route_xy, params)
-    done = [0]
-
-    def tick(k: int) -> None:
-        done[0] += k
-        if progress is not None:
-            progress("labels", done[0], len(labels))
-
-    return label_arrays(labels, grid, params, tick), labels.stats
-
-
-def map_attrs(topomap: TopoMap | None) -> dict | None:
-    """The ``map`` attribute of a store: which map labelled it."""
-    if topomap is None:
-        return None
-    return {
-        "path": topomap.meta.get("path", ""), "sha256": topomap.meta.get("sha256", ""), "crs": topomap.crs,
-        "spacing_m": topomap.spacing_m, "vertices": len(topomap), "sources": topomap.sources,
-    }
-
-
 def _stores_attrs(
     track: PoseTrack, info, options: IngestOptions, topomap: TopoMap | None, stats: dict, source_path: Path
 ) -> dict:
@@ -108,7 +56,8 @@ def _stores_attrs(
         "label_params": options.labels.to_dict(),
         "crs": track.crs,
         "heading_source": track.heading_source,
-        "source": {"path": str(source_path), "name": info.name, "kind": info.kind, "files": info.files, "notes": info.notes},
+        "source": {"path": str(source_path), "name": info.name, "kind": info.kind, "files": info.files, "notes": info.notes,
+                   "options": options.source_options.to_dict()},
         "map": map_attrs(topomap),
         "labelled": topomap is not None,
         "stats": stats,
@@ -122,15 +71,8 @@ def track_arrays(track: PoseTrack, keyframes: np.ndarray) -> dict[str, np.ndarra
         "track/pose": track.poses,
         "track/latlon": latlon,
         "track/frame_index": track.frame_index,
-        "keyframes/track_index": keyframes,
-        "keyframes/t_ns": track.t_ns[keyframes],
-        "keyframes/pose": track.poses[keyframes],
+        **keyframe_arrays(track, keyframes),
     }
-
-
-def specs_for(options: IngestOptions) -> dict[str, layout.ArraySpec]:
-    p = options.labels
-    return {s.name: s for s in layout.array_specs(options.grid, p.num_future, p.num_past, p.route.points, p.target_scale)}
 
 
 def scan_aligned_track(rec, max_gap_ns: int = DEFAULT_MAX_GAP_NS) -> tuple[PoseTrack, np.ndarray]:
@@ -152,7 +94,7 @@ def _resume_key(source_path: Path, options: IngestOptions, topomap: TopoMap | No
 
     blob = json.dumps(
         {"source": str(source_path.resolve()), "grid": options.grid.to_dict(), "labels": options.labels.to_dict(),
-         "map": None if topomap is None else topomap.meta.get("sha256"), "src": options.source_options,
+         "map": None if topomap is None else topomap.meta.get("sha256"), "src": options.source_options.to_dict(),
          "lidar": options.lidar, "tool": TOOL_VERSION},
         sort_keys=True, default=str,
     )
@@ -231,7 +173,7 @@ def ingest_recording(
     """
     options = options or IngestOptions()
     source_path = Path(source_path)
-    rec = open_recording(source_path, **options.source_options)
+    rec = open_recording(source_path, options.source_options)
     name = name or rec.info.name
     final = store_path(out_dir, name)
     if is_complete(final) and not options.overwrite:
@@ -262,7 +204,7 @@ def ingest_recording(
         stats["resumed_at_keyframe"] = bev_done
     else:
         group, bev_done = begin_store(final, overwrite=True), 0
-        specs = specs_for(options)
+        specs = layout.specs_by_name(options.grid, options.labels)
         write_arrays(group, specs, arrays)
         if lidar:
             create_array(group, specs["bev"], len(keyframes))
@@ -280,36 +222,6 @@ def _count(path: Path) -> int:
 
     g = zarr.open_group(str(path), mode="r")
     return int(g["t_ns"].shape[0]) if "t_ns" in g else 0
-
-
-def load_map(path: Path | str, spacing_m: float = 2.0) -> TopoMap:
-    """A map for labelling: a topotraj map file, or any click file ``build-map`` reads (built on the fly)."""
-    from .files import sha256_file
-    from .maps.build import build_map
-    from .maps.io import read_map
-
-    path = Path(path)
-    if not path.exists():
-        raise MapError(f"map {path} does not exist; make one with topotraj build-map CLICKS -o map.geojson")
-    topomap = read_map(path) if _is_topotraj_map(path) else build_map([path], spacing_m=spacing_m)
-    topomap.meta.update(path=str(path), sha256=sha256_file(path))
-    return topomap
-
-
-def _is_topotraj_map(path: Path) -> bool:
-    """True for a GeoJSON file written by ``build-map`` (its feature says kind "topotraj-map")."""
-    import json
-
-    from .maps.io import KIND
-
-    if path.suffix.lower() not in (".geojson", ".json"):
-        return False
-    try:
-        doc = json.loads(path.read_text())
-        features = doc.get("features", []) if isinstance(doc, dict) else []
-        return any(isinstance(f, dict) and (f.get("properties") or {}).get("kind") == KIND for f in features)
-    except (ValueError, UnicodeDecodeError):
-        return False
 
 
 @dataclass
@@ -355,7 +267,7 @@ def ingest_many(
     """
     names: dict[str, Path] = {}
     for s in sources:
-        name = open_recording(s, **options.source_options).info.name
+        name = open_recording(s, options.source_options).info.name
         if name in names:
             raise StoreError(
                 f"{names[name]} and {s} would both be stored as {name}.zarr; ingest them into different -o folders"

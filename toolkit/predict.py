@@ -20,9 +20,10 @@ import numpy as np
 from .errors import StoreError
 from .eval.evaluate import EvalBatch, Predictor
 from .eval.prediction import Prediction
-from .ingest import check_map_near, map_attrs, map_in_crs
+from .labels.labelling import check_map_near, map_in_crs
 from .labels.route import track_along_route
 from .labels.samples import LabelParams, keyframe_context
+from .maps.io import map_attrs
 from .maps.topomap import TopoMap
 from .shards.store import ShardStore
 from .version import TOOL_VERSION

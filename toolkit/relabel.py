@@ -9,10 +9,12 @@ import numpy as np
 
 from .errors import StoreError
 from .grid import BevGrid
-from .ingest import IngestOptions, Progress, label_track, map_attrs, specs_for
 from .labels.keyframes import select_keyframes
+from .labels.labelling import keyframe_arrays, label_track
 from .labels.samples import LabelParams
+from .maps.io import map_attrs
 from .maps.topomap import TopoMap
+from .progress import Progress
 from .shards import layout
 from .shards.store import ShardStore, clone_store_for_rewrite, finish_store, write_arrays
 from .track import PoseTrack
@@ -60,15 +62,9 @@ def relabel_store(
     if store.has_bev:
         keep += [n for n in store.names() if n.startswith("keyframes/")]
     else:
-        arrays.update(
-            {
-                "keyframes/track_index": keyframes,
-                "keyframes/t_ns": track.t_ns[keyframes],
-                "keyframes/pose": track.poses[keyframes],
-            }
-        )
+        arrays.update(keyframe_arrays(track, keyframes))
     group = clone_store_for_rewrite(path, keep)
-    write_arrays(group, specs_for(IngestOptions(grid=grid, labels=params)), arrays)
+    write_arrays(group, layout.specs_by_name(grid, params), arrays)
     attrs = dict(store.attrs)
     stats = dict(attrs.get("stats", {}))
     stats.update(label_stats)

@@ -4,47 +4,10 @@
     store["bev"][k] = quantize(bev)    # uint8, what the shards keep
     bev = dequantize(store["bev"][k])  # float32 again
 
-The grid comes from :mod:`topotraj.toolkit.grid` (``PAPER_GRID``: 300 × 400 cells of 0.16 m).
-
-Semantics (identical in every implementation here):
-
-* A point is dropped when any of its four values is NaN or ±inf, or when it lies outside the range.
-  The range bounds are inclusive: ``x_min ≤ x ≤ x_max``, and likewise for y and z.
-* ``col = floor((x - x_min) / cell)`` and ``row = floor((y_max - y) / cell)``, computed in float64 and
-  clamped to ``[0, W-1]`` and ``[0, H-1]``. So x == x_max lands in the last column and y == y_min in
-  the last row. Row 0 is ``y_max`` ahead of the vehicle.
-* Channel 0, intensity = mean intensity of the cell's points / ``intensity_max``. It is not clipped:
-  a sensor brighter than ``intensity_max`` gives values > 1, and :func:`quantize` clips those.
-* Channel 1, height = max over the cell of ``(z - z_min) / (z_max - z_min)``.
-* Channel 2, density = ``min(1, ln(n + 1) / ln 64)`` for the cell's point count n.
-* An empty cell is 0 in every channel.
-
-Where the authors' reference (``lidardet/ops/lidar_bev/bev.cpp``, ``rgb_map``) differs, and why we follow
-SPEC instead:
-
-* Intensity normalisation. The reference stores the raw mean reflectance. That is the same thing for
-  KITTI (reflectance in [0, 1], ``intensity_max = 1``), but not for sensors that report 0–255 or
-  0–65535. Here the mean is divided by ``intensity_max``.
-* Non-finite points. The reference has no NaN test. NaN fails both comparisons of its range test, so
-  the point passes, and ``floor(NaN)`` cast to int is undefined behaviour (in practice an
-  out-of-bounds write). A NaN intensity would also poison the cell's mean. Here such rows are dropped.
-* Clamping. The reference clamps only the upper index (``min(px, W-1)``). The lower clamp here never
-  changes a kept point; it is there because SPEC says "both clamped".
-* Precision. The reference holds points, range and accumulators in float32 (Eigen ``MatrixXf``) and
-  divides by a double cell size. Here the cell index, the normalised height and the intensity sum are
-  all float64. The reference rounds ``x - x_min`` to float32, so a point within a few micrometres
-  of a cell edge can land in the neighbouring cell there.
-* Layout. The reference returns (H·W, 3), i.e. HWC. Here it is channel-first (3, H, W). The channel
-  order is the same: intensity, height, density.
-* The other reference file (``nnlib/datasets/trajectory/bev.cpp``, ``create_bev``) makes a different
-  raster: PIXOR-style binary height slices plus a mean-intensity channel, with ``int()`` truncation
-  and no density channel. The paper model does not use it.
-
-Implementations: :func:`rasterize` runs the compiled kernel ``_kernel.c``, which setuptools builds at
-``pip install``. When the extension is missing (no C compiler at install time), it falls back to
-:func:`rasterize_numpy`; ``KERNEL`` says which one is active. :func:`rasterize_reference` is the
-plain, obviously correct version that the tests compare both against. docs/benchmarks.md
-("BEV rasterisation") gives the timings and why the kernel is C.
+:func:`rasterize` runs the compiled kernel ``_kernel.c`` (or :func:`rasterize_numpy` when it was not
+built; ``KERNEL`` says which); :func:`rasterize_reference` is the plain version both are tested against.
+The exact semantics (range, cell index, channels) and where and why they differ from the authors'
+reference are in docs/bev.md.
 """
 
 from __future__ import annotations

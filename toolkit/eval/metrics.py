@@ -53,9 +53,7 @@ DEFAULT_THRESHOLD_M = 2.0
 _BLOCK_ROWS = 4096
 _OUTER_ROWS = 131072
 _HAUSDORFF_ROWS = 1024
-_SLOW_ROWS = 4096  # rows per call of the per-key loops (numpy emulation, first crossing)
-# numpy's interp: the guess window of binary_search_with_guess (compiled_base.c, LIKELY_IN_CACHE_SIZE).
-_NP_CACHE = 8
+_SLOW_ROWS = 4096  # rows per call of the first-crossing per-key loop
 
 
 class AlignedDistance(NamedTuple):
@@ -226,87 +224,13 @@ def _interp_sorted(keys: F64, xp: F64, fp: F64) -> F64:
     return out
 
 
-def _search_like_numpy(
-    key: F64, xp: F64, xpf: F64, base: NDArray[np.intp], guess: NDArray[np.intp]
-) -> NDArray[np.intp]:
-    """numpy's ``binary_search_with_guess`` (numpy/_core/src/multiarray/compiled_base.c), one key per row.
-
-    ``key`` (n,), ``xp`` (n, L) with L >= 2 (``xpf`` its flat view, ``base`` = row * L), ``guess`` (n,). It runs on
-    arrays that need not be sorted, so every comparison and branch of the C code is mirrored (the linear search for
-    L <= 4, the guess clamped to [1, L - 3], the checks at guess - 1 .. guess + 2, the LIKELY_IN_CACHE_SIZE window,
-    the bisection): the index it returns on unsorted data is the one numpy finds.
-    """
-    n, L = xp.shape
-    if L <= 4:  # linear search from index 1 (key >= xp[0] is known there)
-        pos = np.ones(n, dtype=np.intp)
-        go = np.ones(n, dtype=bool)
-        for i in range(1, L):
-            go &= key >= xp[:, i]
-            pos += go
-        inner = pos - 1
-    else:
-        g = np.clip(guess, 1, L - 3)
-        window = xpf.take((base + g - 1)[:, None] + np.arange(4))  # xp[g-1], xp[g], xp[g+1], xp[g+2]: (n, 4)
-        lt = key[:, None] < window
-        lt_g = lt[:, 1]
-        # key < xp[g]: xp[g-1] <= key -> g - 1, else bisect below; key >= xp[g]: -> g or g + 1, else bisect above
-        inner = np.where(lt_g, g - 1, np.where(lt[:, 2], g, g + 1))
-        bis = np.where(lt_g, lt[:, 0], ~lt[:, 2] & ~lt[:, 3])
-        bis &= ~((key > xp[:, L - 1]) | (key < xp[:, 0]))  # those rows return before the search
-        idx = np.flatnonzero(bis)
-        if idx.size:
-            gi, ki, bi, below = g[idx], key[idx], base[idx], lt_g[idx]
-            imin = np.where(below, 0, gi + 2)
-            imax = np.where(below, gi - 1, L)
-            if L - 3 > _NP_CACHE:  # "last attempt to restrict search to items in cache", below the guess
-                near = below & (gi > _NP_CACHE)
-                near &= ki >= xpf.take(bi + np.maximum(gi - _NP_CACHE, 0))
-                imin = np.where(near, gi - _NP_CACHE, imin)
-            if L > _NP_CACHE + 2:  # ... and above it
-                near = ~below & (gi < L - _NP_CACHE - 1)
-                near &= ki < xpf.take(bi + np.minimum(gi + _NP_CACHE, L - 1))
-                imax = np.where(near, gi + _NP_CACHE, imax)
-            active = imin < imax
-            while active.any():
-                mid = imin + ((imax - imin) >> 1)
-                ge = ki >= xpf.take(bi + np.minimum(mid, L - 1))
-                imin = np.where(active & ge, mid + 1, imin)
-                imax = np.where(active & ~ge, mid, imax)
-                active = imin < imax
-            inner[idx] = imin - 1
-    # the C code's first two checks, in its order
-    return np.where(key > xp[:, L - 1], L, np.where(key < xp[:, 0], -1, inner))
-
-
-def _interp_emulated(keys: F64, xp: F64, fp: F64) -> F64:
-    """``np.interp(keys[n], xp[n], fp[n])`` row by row for any ``xp`` (unsorted, NaN...), bit-identical.
-
-    Loops over the S keys in order, carrying numpy's search guess from one key to the next as ``arr_interp`` does,
-    and runs every branch of it as vector operations across the rows.
-    """
-    n, L = xp.shape
-    base = np.arange(n, dtype=np.intp) * L
-    xpf, fpf = xp.ravel(), fp.ravel()
+def _interp_rows(keys: F64, xp: F64, fp: F64) -> F64:
+    """``np.interp(keys[r], xp[r], fp[r])`` for each row ``r``: what the reference computes on rows whose ``xp``
+    is not sorted (np.interp does not check), NaN rows included. A plain loop: it is bit-identical by construction
+    and faster per row than a vectorised emulation of numpy's guessed binary search (bench/bench_metrics.py)."""
     out = np.empty(keys.shape, dtype=np.float64)
-    j = np.zeros(n, dtype=np.intp)
-    for s in range(keys.shape[1]):
-        key = keys[:, s]
-        jn = _search_like_numpy(key, xp, xpf, base, j)
-        # arr_interp: j == -1 -> fp[0], j == len or len - 1 -> fp[-1], xp[j] == key -> fp[j], else the segment;
-        # gathering at j clipped to 0 .. L-1 makes the first three read f0 as well
-        i0 = base + np.clip(jn, 0, L - 1)
-        i1 = base + np.clip(jn + 1, 0, L - 1)
-        x0, f0, x1, f1 = xpf.take(i0), fpf.take(i0), xpf.take(i1), fpf.take(i1)
-        use_f0 = (x0 == key) | (jn < 0) | (jn >= L - 1)
-        val = _lerp_like_numpy(key, x0, x1, f0, f1, use_f0)
-        np.copyto(val, f0, where=use_f0)
-        nan = np.isnan(key)
-        if nan.any():
-            np.copyto(val, key, where=nan)
-            np.copyto(j, jn, where=~nan)  # a NaN key leaves the guess where it was
-        else:
-            j = jn
-        out[:, s] = val
+    for r in range(len(xp)):
+        out[r] = np.interp(keys[r], xp[r], fp[r])
     return out
 
 
@@ -370,7 +294,7 @@ def _resample(keys: F64, xp: F64, fp: F64, reps: int, variant: Variant) -> F64:
     """Read curves at keys: ``xp``, ``fp`` (n, L) with n = b·reps, row r read at ``keys[r // reps]`` (b, S) -> (n, S).
 
     ``paper``: np.interp's exact output row by row (sorted kernel for the sorted rows, the usual case; the others are
-    redone by the emulation). ``aligned``: first crossing (strictly increasing rows by the sorted kernel, strictly
+    redone by ``np.interp`` row by row). ``aligned``: first crossing (strictly increasing rows by the sorted kernel, strictly
     decreasing ones by the same kernel read backwards, the others by :func:`_interp_first_crossing`); rows with a
     non-finite value give NaN. The sorted kernel runs in blocks of ``_BLOCK_ROWS`` rows; the slow rows of the whole
     call are collected and handled together, so their per-key loops cost little Python time.
@@ -394,9 +318,7 @@ def _resample(keys: F64, xp: F64, fp: F64, reps: int, variant: Variant) -> F64:
         d = xp[:, 1:] - xp[:, :-1]
         if variant == "paper":
             slow = np.flatnonzero(~np.all(d >= 0, axis=1))
-            for lo in range(0, slow.size, _SLOW_ROWS):
-                rows = slow[lo : lo + _SLOW_ROWS]
-                out[rows] = _interp_emulated(keys[rows // reps], xp[rows], fp[rows])
+            out[slow] = _interp_rows(keys[slow // reps], xp[slow], fp[slow])
             return out
         dec = np.all(d < 0, axis=1)
         other = np.flatnonzero(finite & ~dec & ~np.all(d > 0, axis=1))
@@ -499,26 +421,40 @@ def aligned_distance(
 # ---------------------------------------------------------------------------------------------------------------
 
 
-def fde_top(pred: ArrayLike, probs: ArrayLike | None, gt: ArrayLike, variant: Variant = "paper") -> F64:
+def fde_top(pred: ArrayLike, probs: ArrayLike | None, gt: ArrayLike, variant: Variant = "paper",
+            dist: AlignedDistance | None = None) -> F64:
     """Aligned FDE of the most probable mode, metres, ``(B,)`` (the paper's FDE).
 
-    ``pred`` (B, K, T, 2) or (B, T, 2); ``probs`` (B, K) or None (mode 0 is the top mode); ``gt`` (B, T, 2).
+    ``pred`` (B, K, T, 2) or (B, T, 2); ``probs`` (B, K) or None (mode 0 is the top mode); ``gt`` (B, T, 2);
+    ``dist``: :func:`aligned_distance` of ``pred`` and ``gt`` when already computed.
     """
     p, _ = _as_modes(pred)
     order = rank_modes(probs, p.shape[0], p.shape[1])
-    fde = aligned_distance(p, gt, variant).fde
+    fde = (dist if dist is not None else aligned_distance(p, gt, variant)).fde
     return np.take_along_axis(fde, order[:, :1], axis=1)[:, 0]
 
 
+def _min_of_top_k(ranked: np.ndarray, k: int) -> F64:
+    """Row-wise minimum over the first ``k`` columns of a (B, K) array in rank order."""
+    return _f64(ranked[:, :k].min(axis=1))
+
+
+def _hit_in_top_k(ranked_max: np.ndarray, k: int, threshold_m: float) -> F64:
+    """1.0 where one of the first ``k`` (B, K) rank-ordered maximum distances is below ``threshold_m``."""
+    return _f64((ranked_max[:, :k] < threshold_m).any(axis=1))
+
+
 def min_ade_k(
-    pred: ArrayLike, probs: ArrayLike | None, gt: ArrayLike, k: int = 1, variant: Variant = "paper"
+    pred: ArrayLike, probs: ArrayLike | None, gt: ArrayLike, k: int = 1, variant: Variant = "paper",
+    dist: AlignedDistance | None = None,
 ) -> F64:
-    """Smallest aligned ADE among the k most probable modes, metres, ``(B,)`` (the paper's minADE_k)."""
+    """Smallest aligned ADE among the k most probable modes, metres, ``(B,)`` (the paper's minADE_k).
+    ``dist``: the aligned distance of ``pred`` and ``gt`` when already computed."""
     p, _ = _as_modes(pred)
     _check_k(k, p.shape[1])
     order = rank_modes(probs, p.shape[0], p.shape[1])
-    ade = _sorted_by_rank(aligned_distance(p, gt, variant).ade, order)
-    return _f64(ade[:, :k].min(axis=1))
+    ade = (dist if dist is not None else aligned_distance(p, gt, variant)).ade
+    return _min_of_top_k(_sorted_by_rank(ade, order), k)
 
 
 def hit_rate_k(
@@ -528,16 +464,18 @@ def hit_rate_k(
     k: int = 1,
     threshold_m: float = DEFAULT_THRESHOLD_M,
     variant: Variant = "paper",
+    dist: AlignedDistance | None = None,
 ) -> F64:
     """1.0 where some mode among the k most probable has aligned MAX < ``threshold_m``, else 0.0; ``(B,)``.
 
     The mean over samples is the paper's HitRate_{k,2m}. A NaN distance is not a hit (as in the reference).
+    ``dist``: the aligned distance of ``pred`` and ``gt`` when already computed.
     """
     p, _ = _as_modes(pred)
     _check_k(k, p.shape[1])
     order = rank_modes(probs, p.shape[0], p.shape[1])
-    mx = _sorted_by_rank(aligned_distance(p, gt, variant).max, order)
-    return _f64((mx[:, :k] < threshold_m).any(axis=1))
+    mx = (dist if dist is not None else aligned_distance(p, gt, variant)).max
+    return _hit_in_top_k(_sorted_by_rank(mx, order), k, threshold_m)
 
 
 def hausdorff(pred: ArrayLike, gt: ArrayLike) -> F64:
@@ -622,7 +560,11 @@ def miss_rate(
     """
     if kind not in ("endpoint", "max"):
         raise ValueError(f"unknown miss-rate kind {kind!r}; use 'endpoint' (Argoverse) or 'max' (nuScenes)")
-    d = _ranked_pointwise(pred, probs, gt, k)
+    return _miss(_ranked_pointwise(pred, probs, gt, k), threshold_m, kind)
+
+
+def _miss(d: np.ndarray, threshold_m: float, kind: MissKind) -> F64:
+    """Miss indicator from pointwise distances ``d`` (B, k, T) of the top-k modes."""
     worst = d[:, :, -1] if kind == "endpoint" else d.max(axis=2)
     return _f64(~(worst.min(axis=1) <= threshold_m))
 
@@ -662,26 +604,21 @@ def per_sample(
     order = rank_modes(probs, B, K)
     kk = sorted({int(k) for k in ks if 1 <= int(k) <= K})
     dist = aligned_distance(p, g, variant)
-    ade = _sorted_by_rank(dist.ade, order)
-    mx = _sorted_by_rank(dist.max, order)
     top = order[:, 0]
     rows = np.arange(B)
 
-    out: dict[str, F64] = {"FDE": dist.fde[rows, top]}
+    out: dict[str, F64] = {"FDE": fde_top(p, probs, g, variant, dist)}
     for k in kk:
-        out[f"minADE_{k}"] = _f64(ade[:, :k].min(axis=1))
-        out[f"HitRate_{k}"] = _f64((mx[:, :k] < threshold_m).any(axis=1))
+        out[f"minADE_{k}"] = min_ade_k(p, probs, g, k, variant, dist)
+        out[f"HitRate_{k}"] = hit_rate_k(p, probs, g, k, threshold_m, variant, dist)
     out["Hausdorff"] = hausdorff(p[rows, top], g)
     if p.shape[2] == g.shape[1]:
-        pw = _pointwise(p, g)  # (B, K, T)
-        pw_ade = _sorted_by_rank(pw.mean(axis=2), order)  # (B, K) each, rank order
-        pw_fde = _sorted_by_rank(pw[:, :, -1], order)
-        pw_max = _sorted_by_rank(pw.max(axis=2), order)
+        pw = _sorted_by_rank(_pointwise(p, g), order)  # (B, K, T), rank order
         for k in kk:
-            out[f"minADE_pointwise_{k}"] = _f64(pw_ade[:, :k].min(axis=1))
-            out[f"minFDE_pointwise_{k}"] = _f64(pw_fde[:, :k].min(axis=1))
-            out[f"MissRate_endpoint_{k}"] = _f64(~(pw_fde[:, :k].min(axis=1) <= threshold_m))
-            out[f"MissRate_max_{k}"] = _f64(~(pw_max[:, :k].min(axis=1) <= threshold_m))
+            out[f"minADE_pointwise_{k}"] = _min_of_top_k(pw.mean(axis=2), k)
+            out[f"minFDE_pointwise_{k}"] = _min_of_top_k(pw[:, :, -1], k)
+            out[f"MissRate_endpoint_{k}"] = _miss(pw[:, :k], threshold_m, "endpoint")
+            out[f"MissRate_max_{k}"] = _miss(pw[:, :k], threshold_m, "max")
     return out
 
 

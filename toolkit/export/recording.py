@@ -82,7 +82,8 @@ def lidar_source(store: ShardStore) -> Path:
 def _open_source(store: ShardStore):
     from ..sources import open_recording
 
-    return open_recording(lidar_source(store))
+    options = store.attrs.get("source", {}).get("options")  # read the scans the way ingest read them
+    return open_recording(lidar_source(store), options)
 
 
 def mcap_paths(path: Path, stores: list[ShardStore]) -> list[Path]:

@@ -94,11 +94,6 @@ def local_route(route_xy: np.ndarray, match: int, pose: np.ndarray, points: int 
     return world_to_ego(ahead, pose), world_to_ego(behind, pose)
 
 
-def lateral_offset(rng: np.random.Generator, max_offset_m: float, size: int | None = None) -> np.ndarray:
-    """Offsets uniform in [−max_offset_m, +max_offset_m] (seeded through ``rng``)."""
-    return rng.uniform(-max_offset_m, max_offset_m, size=size)
-
-
 def shift_route_x(route: np.ndarray, offset_m: np.ndarray | float) -> np.ndarray:
     """Shift ego-frame route points (..., R, 2) by a constant ``offset_m`` (...,) along ego x (lateral)."""
     out = np.array(route, dtype=np.float64, copy=True)

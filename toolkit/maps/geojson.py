@@ -12,6 +12,7 @@ from pathlib import Path
 
 from ..errors import InputFormatError
 from ._common import Clicks, check_latlon, finish, parse_json, parse_number
+from .io import is_map_document
 
 _WGS84_NAMES = ("CRS84", "EPSG:4326", "EPSG::4326")
 
@@ -79,12 +80,5 @@ def read_geojson(path: Path, data: bytes) -> Clicks:
         for j, pos in enumerate(part):
             where = f"{what} {i} position {j}" if what == "line" else f"point {len(out)}"
             out.append(_position(pos, path, where))
-    fmt = "topotraj-map" if _is_topotraj_map(obj) else "geojson"
+    fmt = "topotraj-map" if is_map_document(obj) else "geojson"
     return finish(out, path, fmt, "LineString, MultiLineString or Point geometry")
-
-
-def _is_topotraj_map(obj: dict) -> bool:
-    features = obj.get("features") if obj.get("type") == "FeatureCollection" else None
-    return bool(features) and isinstance(features[0], dict) and (
-        (features[0].get("properties") or {}).get("kind") == "topotraj-map"
-    )

@@ -161,6 +161,47 @@ def map_from_geojson(doc, name: str = "map") -> TopoMap:
     )
 
 
+def is_map_document(doc: object) -> bool:
+    """True for a GeoJSON document written by :func:`write_map` (its feature says ``kind`` = ``topotraj-map``)."""
+    features = doc.get("features") if isinstance(doc, dict) and doc.get("type") == "FeatureCollection" else None
+    return bool(features) and isinstance(features[0], dict) and (features[0].get("properties") or {}).get("kind") == KIND
+
+
+def load_map(path: Path | str, spacing_m: float = 2.0) -> TopoMap:
+    """A map for labelling: a topotraj map file, or any click file ``build-map`` reads (built on the fly),
+    with its path and SHA-256 in ``meta``."""
+    from ..files import sha256_file
+    from .build import build_map  # build reads every click format, one of which is this module's
+
+    path = Path(path)
+    if not path.exists():
+        raise MapError(f"map {path} does not exist; make one with topotraj build-map CLICKS -o map.geojson")
+    if path.is_dir():
+        raise MapError(f"--map {path} is a folder; pass a map file (build-map output) or a click file")
+    topomap = read_map(path) if _looks_like_map_file(path) else build_map([path], spacing_m=spacing_m)
+    topomap.meta.update(path=str(path), sha256=sha256_file(path))
+    return topomap
+
+
+def _looks_like_map_file(path: Path) -> bool:
+    if path.suffix.lower() not in (".geojson", ".json"):
+        return False
+    try:
+        return is_map_document(json.loads(path.read_text()))
+    except (ValueError, UnicodeDecodeError):
+        return False
+
+
+def map_attrs(topomap: TopoMap | None) -> dict | None:
+    """The ``map`` attribute of a store: which map labelled it."""
+    if topomap is None:
+        return None
+    return {
+        "path": topomap.meta.get("path", ""), "sha256": topomap.meta.get("sha256", ""), "crs": topomap.crs,
+        "spacing_m": topomap.spacing_m, "vertices": len(topomap), "sources": topomap.sources,
+    }
+
+
 def read_map(path: str | Path) -> TopoMap:
     """Read a map file written by :func:`write_map` (or ``topotraj build-map``)."""
     path = Path(path)

@@ -11,8 +11,12 @@ Three kinds of arrays (first axis):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from ..grid import BevGrid
+
+if TYPE_CHECKING:
+    from ..labels.samples import LabelParams
 
 SCHEMA_NAME = "topotraj.shard"
 SCHEMA_VERSION = 1
@@ -67,6 +71,12 @@ def array_specs(grid: BevGrid, num_future: int, num_past: int, route_points: int
         ArraySpec("traj_mask", "uint8", (th, tw), "N", "past + future ground truth drawn 0/1 at target scale"),
         ArraySpec("heatmap", "float16", (f, th, tw), "N", "one Gaussian per future waypoint at target scale"),
     ]
+
+
+def specs_by_name(grid: BevGrid, params: "LabelParams") -> dict[str, ArraySpec]:
+    """:func:`array_specs` for ``grid`` and the label sizes of ``params``, by array name."""
+    specs = array_specs(grid, params.num_future, params.num_past, params.route.points, params.target_scale)
+    return {s.name: s for s in specs}
 
 
 def chunking(spec: ArraySpec, n: int) -> tuple[tuple[int, ...], tuple[int, ...] | None]:

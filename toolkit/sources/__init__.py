@@ -2,38 +2,72 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ..errors import SourceError
 from .base import Recording, Scan, SourceInfo
 from .keyframe_csv import ReferenceKeyframeCsv, looks_like_reference_csv
+from .base import DEFAULT_SENSOR_HEIGHT_M
 from .kitti import KittiRawDrive, looks_like_kitti_drive
 
 ROS_SUFFIXES = (".mcap", ".bag", ".db3")
 
 
-def open_recording(path: Path | str, **options) -> Recording:
+@dataclass(frozen=True)
+class SourceOptions:
+    """How to read a recording; each reader takes the fields that apply to it.
+
+    Attributes:
+        use_calib: KITTI / bags: apply the recording's IMU → LiDAR calibration when it has one.
+        sensor_height_m: LiDAR height above the ground, m (points are shifted so the ground is z ≈ 0).
+        crs: projected CRS for the poses (e.g. "EPSG:32632"); None = the UTM zone of the data.
+        lidar_topic, pose_topic, imu_topic: MCAP / bags: topics to use instead of the ones found by type.
+        frame: MCAP / bags: the vehicle frame (a tf child frame, e.g. "base_link").
+        intensity_max: MCAP / bags: the sensor intensity that maps to 1.0 (None = per sensor).
+    """
+
+    use_calib: bool = True
+    sensor_height_m: float = DEFAULT_SENSOR_HEIGHT_M
+    crs: str | None = None
+    lidar_topic: str | None = None
+    pose_topic: str | None = None
+    imu_topic: str | None = None
+    frame: str | None = None
+    intensity_max: float | None = None
+
+    @classmethod
+    def coerce(cls, value: "SourceOptions | dict | None") -> "SourceOptions":
+        """``value`` as options: already options, a dict of their fields, or None (the defaults)."""
+        if value is None:
+            return cls()
+        return value if isinstance(value, cls) else cls(**value)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def open_recording(path: Path | str, options: SourceOptions | dict | None = None) -> Recording:
     """Open ``path`` with the reader its layout calls for.
 
     - a KITTI raw drive folder (``…_sync`` with ``oxts/``) → :class:`KittiRawDrive`
     - a reference keyframe CSV (``kitti_XX.csv``) → :class:`ReferenceKeyframeCsv`
     - ``.mcap``, ROS1 ``.bag``, a ROS2 bag folder (``metadata.yaml``) → the ROS reader
-
-    ``options`` go to the reader (e.g. ``use_calib``, ``sensor_height_m``, ``lidar_topic``).
     """
+    o = SourceOptions.coerce(options)
     p = Path(path)
     if not p.exists():
         raise SourceError(f"{p} does not exist")
     if looks_like_kitti_drive(p):
-        return KittiRawDrive(p, **{k: v for k, v in options.items() if k in ("use_calib", "sensor_height_m", "crs")})
+        return KittiRawDrive(p, use_calib=o.use_calib, sensor_height_m=o.sensor_height_m, crs=o.crs)
     if looks_like_reference_csv(p):
-        return ReferenceKeyframeCsv(p, crs=options.get("crs"))
+        return ReferenceKeyframeCsv(p, crs=o.crs)
     if p.suffix.lower() in ROS_SUFFIXES or (p.is_dir() and (p / "metadata.yaml").is_file()):
         try:
             from .ros.reader import RosRecording
         except ImportError as e:  # pragma: no cover - the ROS reader ships with the package
             raise SourceError(f"{p}: the MCAP/bag reader is unavailable ({e})") from None
-        return RosRecording(p, **options)
+        return RosRecording(p, **o.to_dict())
     if p.is_dir() and any(p.glob("*_sync")):
         raise SourceError(f"{p} is a KITTI date folder; pass one of its drive folders, e.g. {next(p.glob('*_sync'))}")
     raise SourceError(
@@ -42,4 +76,4 @@ def open_recording(path: Path | str, **options) -> Recording:
     )
 
 
-__all__ = ["open_recording", "Recording", "Scan", "SourceInfo", "KittiRawDrive", "ReferenceKeyframeCsv"]
+__all__ = ["open_recording", "SourceOptions", "Recording", "Scan", "SourceInfo", "KittiRawDrive", "ReferenceKeyframeCsv"]
