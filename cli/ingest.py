@@ -7,10 +7,12 @@ from typing import List, Optional
 
 import typer
 from rich.markup import escape
+from rich.progress import TaskID
 from rich.table import Table
 
 from topotraj.toolkit.ingest import IngestFailure, IngestOptions, IngestResult, ingest_many
 from topotraj.toolkit.maps.io import load_map
+from topotraj.toolkit.maps.topomap import TopoMap
 from topotraj.toolkit.labels.samples import LabelParams
 from topotraj.toolkit.maps.build import resolve_crs
 from topotraj.toolkit.relabel import relabel_store
@@ -49,7 +51,7 @@ def ingest_command(
     map_paths = map_paths or []
     if len(map_paths) not in (0, 1, len(sources)):
         fail(f"give --map once (for every recording) or once per recording; got {len(map_paths)} maps for {len(sources)} recordings")
-    loaded = [load_map(m) for m in map_paths]
+    loaded: list[TopoMap | None] = [load_map(m) for m in map_paths]
     maps = loaded * len(sources) if len(loaded) == 1 else (loaded or [None] * len(sources))
     options = IngestOptions(
         labels=_label_params(keyframe_spacing, include_current),
@@ -59,7 +61,7 @@ def ingest_command(
                                      pose_topic=pose_topic, imu_topic=imu_topic, frame=frame, intensity_max=intensity_max),
     )
     with make_progress() as bars:
-        tasks: dict[tuple[str, str], int] = {}
+        tasks: dict[tuple[str, str], TaskID] = {}
 
         def progress(source: str, stage: str, done: int, total: int) -> None:
             key = (source, stage)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from contextlib import contextmanager
 from typing import Iterator
 
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from ._common import err_console
 
@@ -26,7 +26,7 @@ def make_progress() -> Progress:
 def stage_bars(label: str) -> Iterator:
     """Yields a ``progress(stage, done, total)`` callback that keeps one bar per stage of ``label``."""
     with make_progress() as bars:
-        tasks: dict[str, int] = {}
+        tasks: dict[str, TaskID] = {}
 
         def callback(stage: str, done: int, total: int) -> None:
             if stage not in tasks:

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from topotraj.models.config import MODEL_NAMES, PROFILES, load_config
 from topotraj.models.training.run import TrainRequest, TrainResult, train
@@ -48,7 +48,7 @@ def train_with_bars(req: TrainRequest) -> TrainResult:
     main = int(os.environ.get("RANK", "0")) == 0
     bars = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                     TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, transient=False, disable=not main)
-    task: dict[int, int] = {}
+    task: dict[int, TaskID] = {}
 
     def on_step(epoch: int, done: int, total: int, info: dict[str, float]) -> None:
         if epoch not in task:

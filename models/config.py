@@ -132,7 +132,7 @@ def _lists(obj: Any) -> Any:
 
 
 def profile_path(name: str) -> Path:
-    return Path(str(resources.files("topotraj.models").joinpath("configs", f"{name}.toml")))
+    return Path(str(resources.files("topotraj.models").joinpath("configs").joinpath(f"{name}.toml")))
 
 
 def _read_toml(path: Path) -> dict:

@@ -164,7 +164,7 @@ class TrajectoryDataset(Dataset):
         h, w = g.shape
         th, tw = g.scaled_shape(p.target_scale)
         f = p.num_future
-        out = {
+        out: dict[str, np.ndarray] = {
             "bev": np.empty((n, 3, h, w), np.uint8),
             "route_mask": np.empty((n, h, w), np.uint8),
             "traj_mask": np.empty((n, th, tw), np.uint8),

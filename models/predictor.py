@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, cast
 
 import numpy as np
 import torch
@@ -18,7 +18,7 @@ from torch import nn
 from topotraj.models.config import Config, config_from_dict
 from topotraj.models.data import input_batch, to_model_input
 from topotraj.models.training.checkpoint import check_grid, load_checkpoint, resolve_checkpoint
-from topotraj.models.zoo import build_model
+from topotraj.models.zoo import ZooModel, build_model
 from topotraj.toolkit.errors import StoreError
 from topotraj.toolkit.eval.evaluate import EvalBatch
 from topotraj.toolkit.eval.prediction import Prediction
@@ -76,7 +76,7 @@ class LearnedPredictor:
         self.device = torch.device(device)
         self.channels_last = channels_last
         if channels_last:
-            self.model.to(memory_format=torch.channels_last)
+            self.model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # torch's overloads omit this documented form
         self.batch_size, self.past_channel, self.amp_dtype, self.progress = batch_size, past_channel, amp_dtype, progress
 
     @classmethod
@@ -106,7 +106,7 @@ class LearnedPredictor:
     @torch.no_grad()
     def predict_inputs(self, inputs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """Modes (N, K, T, 2) metres and probabilities (N, K) for arrays from :func:`input_batch`."""
-        modes, probs = self.model.modes(self._forward(inputs))
+        modes, probs = cast(ZooModel, self.model).modes(self._forward(inputs))
         return modes.float().cpu().numpy(), probs.float().cpu().numpy()
 
     def _inputs(self, batch: EvalBatch, rows: slice | np.ndarray) -> dict[str, np.ndarray]:

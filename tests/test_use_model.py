@@ -144,14 +144,36 @@ def test_predict_on_a_real_kitti_raw_drive(world, tmp_path):
     assert len(rows) == store.array("keyframes/t_ns").shape[0] >= 1  # a 6-frame drive: every keyframe, none a sample
 
 
-def test_predict_on_a_synthetic_ros2_mcap(world, tmp_path):
+def _mcap_to_rosbag2(mcap: Path, out: Path) -> Path:
+    """The same CDR messages in a ROS 2 bag folder (sqlite3), written by rosbags' rosbag2 writer."""
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    with open(mcap, "rb") as f, Writer(out, version=9) as w:
+        conns = {}
+        for schema, channel, message in make_reader(f).iter_messages():
+            if channel.topic not in conns:
+                conns[channel.topic] = w.add_connection(channel.topic, schema.name, typestore=ts)
+            w.write(conns[channel.topic], message.log_time, message.data)
+    return out
+
+
+@pytest.mark.parametrize("kind", ["mcap", "bag", "rosbag2"])
+def test_predict_on_synthetic_ros_recordings(world, tmp_path, kind):
+    """ROS 2 MCAP and ROS 1 bag (topotraj's synth writers), ROS 2 bag folder (rosbags' writer): a
+    prediction for every keyframe of each."""
     from topotraj.toolkit.synth.synthesise import SynthRequest, synthesise
 
-    paths = synthesise(SynthRequest(out=tmp_path / "rec", formats=("mcap",), length_m=90, seed=3, keyframes_only=True, name="m"))
-    topotraj("predict", paths["mcap"], "--model", world["run"], "--map", paths["hmi_csv"], "-o", tmp_path / "p.zarr")
+    fmt = "bag" if kind == "bag" else "mcap"
+    paths = synthesise(SynthRequest(out=tmp_path / "rec", formats=(fmt,), length_m=90, seed=3, keyframes_only=True, name="m"))
+    recording = _mcap_to_rosbag2(paths["mcap"], tmp_path / "ros2bag") if kind == "rosbag2" else paths[fmt]
+    topotraj("predict", recording, "--model", world["run"], "--map", paths["hmi_csv"], "-o", tmp_path / "p.zarr")
     g = zarr.open_group(str(tmp_path / "p.zarr"), mode="r")
     store = ShardStore(next((tmp_path / "p-store").glob("*.zarr")))
     assert g["modes"].shape[0] == store.array("keyframes/t_ns").shape[0] > 10 and np.isfinite(g["modes"][...]).all()
+    assert store.attrs["source"]["kind"].startswith({"mcap": "mcap", "bag": "rosbag1", "rosbag2": "rosbag2"}[kind])
 
 
 def test_bad_input_to_predict_and_eval_is_one_line(world, tmp_path):

@@ -6,7 +6,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable, cast
 from pathlib import Path
 
 import numpy as np
@@ -66,6 +66,7 @@ def _stores_attrs(
 
 def track_arrays(track: PoseTrack, keyframes: np.ndarray) -> dict[str, np.ndarray]:
     latlon = track.latlon if track.latlon is not None else np.full((len(track), 2), np.nan)
+    assert track.frame_index is not None  # PoseTrack fills it in __post_init__
     return {
         "track/t_ns": track.t_ns,
         "track/pose": track.poses,
@@ -114,7 +115,8 @@ def _open_resumable(final: Path, key: str):
         g = zarr.open_group(str(part), mode="r+")
     except Exception:
         return None
-    resume = dict(g.attrs).get("resume", {})
+    attrs: dict[str, Any] = dict(g.attrs)  # JSON written by ingest
+    resume = attrs.get("resume", {})
     if resume.get("key") != key:
         return None
     return g, int(resume.get("bev_done", 0))
@@ -190,6 +192,7 @@ def ingest_recording(
     stats: dict = {"frames": len(track), "keyframes": int(len(keyframes)), "bev": bool(lidar)}
     arrays = track_arrays(track, keyframes)
     if lidar:
+        assert scans is not None  # scan_aligned_track ran
         scan_t = rec.scan_times_ns()
         arrays["keyframes/scan_index"] = scans[keyframes]
         arrays["keyframes/scan_dt_ns"] = scan_t[scans[keyframes]] - track.t_ns[keyframes]
@@ -221,7 +224,7 @@ def _count(path: Path) -> int:
     import zarr
 
     g = zarr.open_group(str(path), mode="r")
-    return int(g["t_ns"].shape[0]) if "t_ns" in g else 0
+    return int(cast(zarr.Array, g["t_ns"]).shape[0]) if "t_ns" in g else 0
 
 
 @dataclass

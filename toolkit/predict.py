@@ -13,7 +13,7 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
-from typing import Callable, Iterator, Protocol
+from typing import TYPE_CHECKING, Callable, Iterator, Protocol, cast
 
 import numpy as np
 
@@ -27,6 +27,9 @@ from .maps.io import map_attrs
 from .maps.topomap import TopoMap
 from .shards.store import ShardStore
 from .version import TOOL_VERSION
+
+if TYPE_CHECKING:
+    import zarr
 
 PREDICTIONS_KIND = "topotraj-predictions"
 FORMATS = (".zarr", ".csv", ".json")
@@ -92,7 +95,7 @@ class ZarrSink:
                 self.group.create_array(name, shape=(self.count, *tail), dtype=dtype, chunks=(min(1024, self.count), *tail))
         a, b = int(kf[0]), int(kf[-1]) + 1
         for name, value in (("keyframe", kf), ("t_ns", t_ns), ("pose", pose), ("modes", pred.modes), ("probs", pred.probs)):
-            self.group[name][a:b] = value
+            cast("zarr.Array", self.group[name])[a:b] = value
 
     def close(self) -> None:
         import shutil
@@ -168,7 +171,7 @@ class JsonSink:
 
 def open_sink(path: Path, meta: dict) -> Sink:
     """The sink for ``path``'s suffix (.zarr, .csv or .json)."""
-    sinks = {".zarr": ZarrSink, ".csv": CsvSink, ".json": JsonSink}
+    sinks: dict[str, Callable[[Path, dict], Sink]] = {".zarr": ZarrSink, ".csv": CsvSink, ".json": JsonSink}
     if path.suffix not in sinks:
         raise StoreError(f"-o {path}: predictions are written as {', '.join(FORMATS)}; pick one of these suffixes")
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -64,6 +64,7 @@ class PoseTrack:
 
     def subset(self, idx: np.ndarray) -> "PoseTrack":
         """The track at the given indices (same CRS and provenance)."""
+        assert self.frame_index is not None  # filled in __post_init__
         return PoseTrack(
             t_ns=self.t_ns[idx],
             xy=self.xy[idx],

@@ -89,6 +89,7 @@ def validate(predictor: LearnedPredictor, stores: list[Path], variant: metrics.V
             batch = load_batch(store, predictor.params.num_future)
             if not len(batch):
                 continue
+            assert batch.future is not None  # load_batch reads the labels
             pred = predictor(batch)
             per = metrics.per_sample(pred.modes, pred.probs, batch.future, variant, ks=(1,))
             for k in rows:

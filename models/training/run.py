@@ -11,7 +11,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -166,7 +166,7 @@ def train(req: TrainRequest, on_step: TrainStepCallback | None = None, on_epoch:
     check_config_grid(cfg, ds.grid, "the training stores")
     if val_paths:  # labels and BEV present, and the training grid (the dataset refuses mixed grids)
         TrajectoryDataset(train_paths + val_paths)
-    meta = {
+    meta: dict[str, Any] = {
         "tool": "topotraj", "tool_version": TOOL_VERSION, "command": req.command,
         "config": cfg.to_dict(), "model": cfg.model.name, "profile": cfg.profile,
         "stores": [store_identity(p) for p in train_paths], "val_stores": [store_identity(p) for p in val_paths],
@@ -255,7 +255,7 @@ def train(req: TrainRequest, on_step: TrainStepCallback | None = None, on_epoch:
                 ) from None
             batches_before = 0
             stats = dist_env.mean_over_ranks(stats, env)
-            row: dict[str, float] = {"epoch": epoch + 1, **stats, "lr": scheduler.get_last_lr()[0]}
+            row: dict[str, float] = {"epoch": epoch + 1, **stats, "lr": float(scheduler.get_last_lr()[0])}
             if env.is_main:
                 if val_paths:
                     vt = time.perf_counter()

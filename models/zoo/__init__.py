@@ -8,6 +8,7 @@ Every model's ``forward(x)`` takes (B, C, H, W) input (BEV ⊕ route mask [⊕ p
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -27,6 +28,14 @@ from .topotraj_net import ABLATIONS, TopoTrajNet
 
 NEEDS_FIT = ("multipath", "covernet")
 """Models whose fixed trajectories (anchors / set) are fit on the training ground truth before training."""
+
+
+class ZooModel(Protocol):
+    """What every zoo model has besides ``nn.Module``'s interface (torch types other attributes loosely)."""
+
+    def modes(self, out: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """Forward output → modes (B, K, T, 2) ego metres and probabilities (B, K)."""
+        ...
 
 
 @dataclass

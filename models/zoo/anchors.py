@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from topotraj.toolkit.eval.metrics import aligned_distance
+from topotraj.toolkit.eval.metrics import Variant, aligned_distance
 
 
 def kmeans_anchors(trajs: np.ndarray, k: int = 3, seed: int = 0, iterations: int = 100) -> np.ndarray:
@@ -32,7 +32,7 @@ def kmeans_anchors(trajs: np.ndarray, k: int = 3, seed: int = 0, iterations: int
     return anchors[np.argsort(anchors[:, -1, 0])]
 
 
-def greedy_trajectory_set(trajs: np.ndarray, epsilon_m: float, variant: str = "aligned") -> np.ndarray:
+def greedy_trajectory_set(trajs: np.ndarray, epsilon_m: float, variant: Variant = "aligned") -> np.ndarray:
     """CoverNet's fixed set: walk the trajectories in order and keep one when its aligned ADE to every
     member kept so far exceeds ``epsilon_m`` (SPEC §6). (N, T, 2) → (S, T, 2), metres."""
     trajs = np.asarray(trajs, np.float64)

@@ -15,6 +15,8 @@ from .mtp import BaselineBody
 
 
 class CoverNet(nn.Module):
+    trajset: torch.Tensor  # registered buffer (S, T, 2) metres
+
     def __init__(self, body: BaselineBody, trajset: torch.Tensor, hidden: int = 4096, top: int = 5):
         super().__init__()
         self.body = body

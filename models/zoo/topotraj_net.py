@@ -92,7 +92,11 @@ class TopoTrajNet(nn.Module):
         road = self.road_head(trunk) if self.road_head is not None else None
         heat, pos_tokens = self.position(trunk) if self.position is not None else (None, None)
         if self.ablation.heatmap_only:
+            assert heat is not None  # heatmap_only always has the position encoder
             return {"uv": heatmap_argmax_uv(heat), "heatmap": heat, "road_logits": road}
+        # built in __init__ for every ablation but heatmap_only
+        assert self.features is not None and self.feature_mlp is not None
+        assert self.transformer is not None and self.out is not None
         src = self.feature_mlp(self.features(p4, road))  # (B, T, d)
         pos = self.position_mlp(pos_tokens) if self.position_mlp is not None else None
         uv = self.out(self.transformer(src, pos))  # (B, T, 2)

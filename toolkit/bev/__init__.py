@@ -13,12 +13,14 @@ reference are in docs/bev.md.
 from __future__ import annotations
 
 import math
+from types import ModuleType
 
 import numpy as np
 
 from ..errors import ConfigError
 from ..grid import PAPER_GRID, BevGrid
 
+_kernel: ModuleType | None
 try:
     from . import _kernel
 except ImportError:  # built by setup.py at install; without a compiler we still work, ~5× slower

@@ -146,6 +146,7 @@ def evaluate_store(store: ShardStore, predictor: Predictor, config: EvalConfig, 
         res.by_level[level] = []
         for r in range(repeats):
             b = perturb(batch, level, _rng(config.seed, store.name, level, r), config.perturb_mode)
+            assert b.future is not None and b.route_offset_m is not None  # labelled samples; perturb sets the offset
             pred = predictor(b)
             if res.first is None:
                 res.first = (b, pred)

@@ -45,7 +45,7 @@ def select_samples(results: list[RecordingResult], count: int, how: Selection, s
     fde = [(i, j, v) for i, r in enumerate(results) if r.first is not None for j, v in enumerate(first_level_fde(r))]
     if how == "random":
         rng = np.random.default_rng(seed)
-        picked = rng.choice(len(fde), size=min(count, len(fde)), replace=False) if fde else []
+        picked: np.ndarray | list[int] = rng.choice(len(fde), size=min(count, len(fde)), replace=False) if fde else []
         return [(fde[k][0], fde[k][1]) for k in sorted(int(p) for p in picked)]
     order = sorted(fde, key=lambda t: (-t[2] if how == "worst" else t[2]) if np.isfinite(t[2]) else np.inf)
     return [(i, j) for i, j, _ in order[:count]]

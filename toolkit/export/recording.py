@@ -98,7 +98,7 @@ def export_results(path: Path, stores: list[ShardStore], models: list[tuple[str,
     """Eval's export: the first offset's predictions of every predictor, a frame per sample."""
     out = []
     for si, (store, target) in enumerate(zip(stores, mcap_paths(path, stores))):
-        firsts = [(name, results[si].first) for name, results in models if results[si].first is not None]
+        firsts = [(name, first) for name, results in models if (first := results[si].first) is not None]
         if not firsts:
             continue
         batch = firsts[0][1][0]

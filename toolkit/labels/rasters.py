@@ -76,7 +76,7 @@ def trajectory_mask(
 def gaussian_patch(sigma: float) -> np.ndarray:
     """The unnormalised Gaussian patch of the reference: size ⌊6σ + 3⌋ rounded up, centred at 3σ + 1."""
     size = 6 * sigma + 3
-    x = np.arange(0, size, 1, float)
+    x = np.arange(0, size, 1, dtype=float)
     y = x[:, None]
     c = 3 * sigma + 1
     return np.exp(-((x - c) ** 2 + (y - c) ** 2) / (2 * sigma**2))

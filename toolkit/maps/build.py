@@ -32,7 +32,7 @@ from .csv_clicks import read_csv_clicks
 from .geojson import read_geojson
 from .gpx import read_gpx
 from .kml import read_kml
-from .osm import merge_graphs, parse_osm, read_osm, route_between
+from .osm import OsmGraph, merge_graphs, parse_osm, read_osm, route_between
 from .topomap import TopoMap
 
 MIN_STEP_M = 1e-3
@@ -149,8 +149,8 @@ def build_map(
     Returns:
         the map: (M, 2) UTM vertices, their WGS84 lat/lon, the CRS and per-file provenance.
     """
-    paths = [Path(p) for p in paths]
-    if not paths:
+    files = [Path(p) for p in paths]
+    if not files:
         raise MapError("no click files given; pass at least one CSV, GeoJSON, KML, GPX or OSM file")
     if not (np.isfinite(spacing_m) and spacing_m > 0):
         raise MapError(f"--spacing must be a positive number of metres (got {spacing_m})")
@@ -159,36 +159,37 @@ def build_map(
     routed = route_from is not None
 
     sources, kinds, datas = [], [], []
-    for p in paths:
+    for p in files:
         data = _read(p)
         kinds.append(detect_format(p, data))
         datas.append(data)
         sources.append({"path": p.name, "sha256": hashlib.sha256(data).hexdigest(), "format": kinds[-1]})
     if routed and "osm" not in kinds:
-        names = ", ".join(p.name for p in paths)
+        inputs = ", ".join(p.name for p in files)
         raise MapError(
-            f"--from/--to pick a route through OSM ways, but none of the inputs ({names}) is an OSM XML file; "
+            f"--from/--to pick a route through OSM ways, but none of the inputs ({inputs}) is an OSM XML file; "
             "drop them or add the .osm export"
         )
 
     # (name, clicks) in the order the parts are concatenated; routed OSM inputs collapse into one part.
     parts: list[tuple[str, Clicks]] = []
     meta: dict = {}
-    osm_graphs = []
-    for p, kind, data, src in zip(paths, kinds, datas, sources):
+    osm_graphs: list[OsmGraph] = []
+    route_at = 0  # where the route goes in ``parts``: at the first OSM input
+    for p, kind, data, src in zip(files, kinds, datas, sources):
         if routed and kind == "osm":
             if not osm_graphs:
-                parts.append(("", None))  # placeholder for the route
+                route_at = len(parts)
             osm_graphs.append(parse_osm(p, data))
             continue
         clicks = IMPORTERS[kind](p, data)
         src["format"] = clicks.format
         parts.append((p.name, clicks))
     if routed:
+        assert route_from is not None and route_to is not None  # checked above: both or neither
         graph = merge_graphs(osm_graphs)
         clicks = route_between(graph, route_from, route_to)
-        k = next(i for i, (_, c) in enumerate(parts) if c is None)
-        parts[k] = (graph.label, clicks)
+        parts.insert(route_at, (graph.label, clicks))
         meta.update({"from": list(route_from), "to": list(route_to), "osm_route": clicks.meta})
 
     names = [n for n, _ in parts]

@@ -73,7 +73,7 @@ def read_geojson(path: Path, data: bytes) -> Clicks:
             points.append(coords)
 
     parts, what = (lines, "line") if lines else (points, "point")
-    out = []
+    out: list[tuple[float, float]] = []
     for i, part in enumerate(parts):
         if not isinstance(part, list):
             raise InputFormatError(f"{path.name} {what} {i}: 'coordinates' is not a list of positions; fix it")

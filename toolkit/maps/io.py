@@ -13,6 +13,7 @@ import math
 import os
 import tempfile
 from pathlib import Path
+from typing import TypeGuard
 
 import numpy as np
 from pyproj import CRS
@@ -99,7 +100,7 @@ def _bad(name: str, what: str) -> InputFormatError:
     return InputFormatError(f"{name} is not a valid topotraj map: {what}; rebuild it with topotraj build-map")
 
 
-def _is_number(v) -> bool:
+def _is_number(v: object) -> TypeGuard[float]:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
@@ -113,6 +114,7 @@ def map_from_geojson(doc, name: str = "map") -> TopoMap:
             f"{name} is not a topotraj map (its feature's properties.kind is not {KIND!r}); "
             "turn it into one with topotraj build-map"
         )
+    assert isinstance(features, list)  # props came from features[0]
     if doc.get("type") != "FeatureCollection" or len(features) != 1:
         raise _bad(name, "it must be a FeatureCollection of exactly one Feature")
     version = props.get("schema_version")
@@ -138,7 +140,7 @@ def map_from_geojson(doc, name: str = "map") -> TopoMap:
     crs = props.get("crs")
     try:
         if not isinstance(crs, str) or not CRS.from_user_input(crs).is_projected:
-            raise CRSError
+            raise CRSError("not a projected CRS")
     except CRSError:
         raise _bad(name, f"properties.crs {crs!r} is not a projected CRS") from None
     spacing = props.get("spacing_m")
@@ -164,7 +166,9 @@ def map_from_geojson(doc, name: str = "map") -> TopoMap:
 def is_map_document(doc: object) -> bool:
     """True for a GeoJSON document written by :func:`write_map` (its feature says ``kind`` = ``topotraj-map``)."""
     features = doc.get("features") if isinstance(doc, dict) and doc.get("type") == "FeatureCollection" else None
-    return bool(features) and isinstance(features[0], dict) and (features[0].get("properties") or {}).get("kind") == KIND
+    if not features:
+        return False
+    return isinstance(features[0], dict) and (features[0].get("properties") or {}).get("kind") == KIND
 
 
 def load_map(path: Path | str, spacing_m: float = 2.0) -> TopoMap:

@@ -54,7 +54,8 @@ def read_kml(path: Path, data: bytes) -> Clicks:
     if root.tag != "kml" and root.find(".//Placemark") is None:
         raise InputFormatError(f"{path.name} is XML but not KML (root <{root.tag}>); export the route as KML")
 
-    lines, points = [], []
+    lines: list[list[tuple[float, float]]] = []
+    points: list[tuple[float, float]] = []
     for el in root.iter():
         if el.tag == "LineString":
             lines.append(_tuples(el.findtext("coordinates", ""), path, f"LineString {len(lines)}"))

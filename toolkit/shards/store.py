@@ -11,7 +11,7 @@ import os
 import shutil
 import time
 from pathlib import Path
-from typing import Iterable
+from typing import Any, Iterable
 
 import numpy as np
 import zarr
@@ -23,8 +23,7 @@ from .layout import PARTIAL_SUFFIX, SCHEMA_NAME, SCHEMA_VERSION, STORE_SUFFIX, A
 def compressor(dtype: str) -> BloscCodec:
     """Blosc zstd level 3; byte-shuffle for multi-byte types. For uint8 rasters shuffling only hurts
     (a real KITTI BEV: 49 KB/sample unshuffled vs 85 KB bit-shuffled, and faster to decode)."""
-    shuffle = "noshuffle" if np.dtype(dtype).itemsize == 1 else "shuffle"
-    return BloscCodec(cname="zstd", clevel=3, shuffle=shuffle)
+    return BloscCodec(cname="zstd", clevel=3, shuffle="noshuffle" if np.dtype(dtype).itemsize == 1 else "shuffle")
 
 
 def store_path(out_dir: Path | str, name: str) -> Path:
@@ -133,7 +132,7 @@ class ShardStore:
         if not (self.path / "zarr.json").is_file():
             raise StoreError(f"{self.path} is not a topotraj shard store (no zarr.json); run topotraj ingest to make one")
         self.group = zarr.open_group(str(self.path), mode="r")
-        attrs = dict(self.group.attrs)
+        attrs: dict[str, Any] = dict(self.group.attrs)  # JSON; the shard schema says what is there
         schema = attrs.get("schema", {})
         if schema.get("name") != SCHEMA_NAME:
             raise StoreError(f"{self.path} is a zarr group but not a topotraj shard store; run topotraj ingest to make one")
@@ -151,17 +150,18 @@ class ShardStore:
         return self.path.name[: -len(STORE_SUFFIX)] if self.path.name.endswith(STORE_SUFFIX) else self.path.name
 
     def __len__(self) -> int:
-        return int(self.group["t_ns"].shape[0])
+        return int(self.array("t_ns").shape[0])
 
     @property
     def has_bev(self) -> bool:
         return "bev" in self.group
 
-    def array(self, name: str) -> zarr.Array:
+    def array(self, name: str) -> Any:
+        """The zarr array ``name`` (typed loosely: zarr types its reads as a union of scalars and arrays)."""
         return self.group[name]
 
     def read(self, name: str) -> np.ndarray:
-        return self.group[name][...]
+        return np.asarray(self.array(name)[...])
 
     def names(self) -> list[str]:
         """Paths of every array in the store, sorted."""

@@ -41,7 +41,7 @@ class SourceOptions:
         """``value`` as options: already options, a dict of their fields, or None (the defaults)."""
         if value is None:
             return cls()
-        return value if isinstance(value, cls) else cls(**value)
+        return value if isinstance(value, SourceOptions) else cls(**value)
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -45,7 +45,10 @@ class SourceInfo:
 class Recording(Protocol):
     """Interface of every source. ``scans`` may be empty for pose-only sources (``has_lidar`` False)."""
 
-    info: SourceInfo
+    @property
+    def info(self) -> SourceInfo:
+        """Provenance; readers add to its ``notes`` and ``files`` while reading."""
+        ...
 
     @property
     def has_lidar(self) -> bool: ...

@@ -223,6 +223,7 @@ class KittiRawDrive:
         track = self.pose_track()
         files = self.velodyne_files()
         scan_frame = np.array([int(f.stem) for f in files], dtype=np.int64)
+        assert track.frame_index is not None  # PoseTrack fills it in __post_init__
         pos = {int(f): i for i, f in enumerate(track.frame_index)}
         pairs = [(s, pos[int(f)]) for s, f in enumerate(scan_frame) if int(f) in pos]
         self.info.notes["scans_without_pose"] = len(files) - len(pairs)
