@@ -276,6 +276,23 @@ def test_written_file_is_wgs84_geojson_with_provenance(tmp_path):
     assert set(schema["$defs"]["source"]["required"]) == set(props["sources"][0])
 
 
+@pytest.mark.parametrize("crs", ["EPSG:4326", 32632, "not a crs"])
+def test_map_file_with_an_unprojected_crs_is_one_clear_error(tmp_path, crs):
+    path = write_map(build_map([write_kml_line(tmp_path)]), tmp_path / "map.geojson")
+    doc = json.loads(path.read_text())
+    doc["features"][0]["properties"]["crs"] = crs
+    path.write_text(json.dumps(doc))
+    with pytest.raises(InputFormatError, match="not a projected CRS"):
+        read_map(path)
+
+
+def test_load_map_refuses_a_folder_in_one_sentence(tmp_path):
+    from topotraj.toolkit.maps.io import load_map
+
+    with pytest.raises(MapError, match="is a folder"):
+        load_map(tmp_path)
+
+
 def test_map_file_is_accepted_as_input_again(tmp_path):
     m = build_map([write_gpx_track(tmp_path)])
     path = write_map(m, tmp_path / "map.geojson")
