@@ -277,3 +277,19 @@ def test_keyframe_selection_and_moving_cars(urban):
     a, b = world.movers_at(0.0), world.movers_at(2.0)
     if len(a) and len(b):
         assert not np.allclose(a.centre[:1], b.centre[:1])  # they drive
+
+
+def test_occupancy_bits_and_offset_polyline():
+    from topotraj.toolkit.synth.occupancy import Occupancy, Occupied
+    from topotraj.toolkit.synth.roads import offset_polyline
+
+    road = np.array([[0.0, 10.0], [25.0, 10.0], [50.0, 10.0]])
+    np.testing.assert_allclose(offset_polyline(road, 2.0), road + [0.0, 2.0])  # left of an eastward road is north
+    occ = Occupancy(np.array([0.0, 0.0]), np.array([50.0, 50.0]))
+    occ.line(road, 6.0, Occupied.ROAD)
+    occ.mark_point(np.array([25.0, 30.0]), 1.0, Occupied.SMALL_OBJECT)
+    assert occ.blocked(np.array([20.0, 11.0]), Occupied.ROAD | Occupied.EGO_PATH)
+    assert not occ.blocked(np.array([20.0, 11.0]), Occupied.SOLID | Occupied.SMALL_OBJECT)
+    assert not occ.blocked(np.array([20.0, 20.0]), Occupied.ROAD)
+    assert occ.blocked(np.array([25.0, 30.0]), Occupied.SMALL_OBJECT)
+    assert occ.query(np.array([[-100.0, -100.0]]))[0] == 0  # outside the grid: free

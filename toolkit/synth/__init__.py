@@ -35,6 +35,7 @@ from .lidar import (
     SensorRig,
     lidar_poses,
 )
+from .materials import Mat
 from .preview import bev_image, bev_statistics, range_profile
 from .recording import RIGS, select_frames, write_click_files, write_synthetic_kitti
 from .roads import (
@@ -47,7 +48,7 @@ from .roads import (
     route_drive,
     rural_network,
 )
-from .world import Mat, VehicleStates, World, world_from_network, world_from_track
+from .world import VehicleStates, World, world_from_network, world_from_track
 
 __all__ = [
     "HDL64E",

@@ -26,16 +26,10 @@ import numpy as np
 
 from ..track import PoseTrack
 from .beams import HDL64E, PANDAR64, BeamTable
-from .world import (
-    GROUND_CELL_M,
-    MATERIALS,
-    TILE_CELLS,
-    TILE_M,
-    Boxes,
-    Mat,
-    VehicleStates,
-    World,
-)
+from .ground import GROUND_CELL_M, TILE_CELLS, TILE_M
+from .materials import MATERIALS, Mat
+from .primitives import Boxes
+from .world import VehicleStates, World
 
 # Rays the KITTI car's own body and roof rack block, measured on the real HDL-64E scans in
 # shared/data/realdata (azimuth sectors without returns, per elevation band): (max elevation°, az from°, az to°).
@@ -115,7 +109,7 @@ class LidarScan:
         points: (N, 4) float32 x, y, z (sensor frame: x forward, y left, z up, metres), intensity.
         ring: (N,) uint8 beam index, 0 = top beam.
         column: (N,) uint16 azimuth column (0 = straight ahead, counter-clockwise).
-        material: (N,) uint8 :class:`~topotraj.toolkit.synth.world.Mat` of what each point hit (for tests
+        material: (N,) uint8 :class:`~topotraj.toolkit.synth.materials.Mat` of what each point hit (for tests
             and statistics; real sensors do not report it).
     """
 

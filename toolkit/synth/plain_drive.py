@@ -1,9 +1,8 @@
-"""A plain-geometry drive and its clicked map, for the self-contained demo and the tests.
+"""A plain-geometry drive and its clicked map, for the tests (e.g. ``tests/conftest.py``) and benchmarks.
 
 No world and no LiDAR: a smooth road of straights and curves in UTM zone 32N near Karlsruhe, driven
 at a varying speed with 10 Hz poses (including a stop), written as a KITTI raw OXTS drive, plus the
-sparse, noisy clicks a person would place along it (reference ``*_hmi.csv`` layout). The LiDAR worlds
-of :mod:`topotraj.toolkit.synth.world` build on the same idea with a scene around the road.
+sparse, noisy clicks a person would place along it (reference ``*_hmi.csv`` layout).
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ so the lane a drive uses is known before the world is built.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import networkx as nx
 import numpy as np
@@ -318,8 +318,8 @@ class Drive:
     stops: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
 
 
-def _offset_polyline(poly: np.ndarray, offset_m: float) -> np.ndarray:
-    """Shift a polyline sideways by ``offset_m`` (left positive) along its local normal."""
+def offset_polyline(poly: np.ndarray, offset_m: float) -> np.ndarray:
+    """Shift a polyline (N, 2) sideways by ``offset_m`` metres (left positive) along its local normal."""
     poly = np.asarray(poly, np.float64)
     if len(poly) < 2 or offset_m == 0.0:
         return poly.copy()
@@ -400,7 +400,7 @@ def route_drive(
         style = net.styles[e]
         poly = net.polylines[e] if fwd else net.polylines[e][::-1]
         centre_pieces.append(poly)
-        lane_pieces.append(_offset_polyline(poly, style.lane_offset_m(True)))
+        lane_pieces.append(offset_polyline(poly, style.lane_offset_m(True)))
     radius = 9.0 if net.kind == "urban" else 14.0
     path = densify(_fillet(lane_pieces, radius), 1.0)
     centre = np.vstack(centre_pieces)
@@ -495,8 +495,3 @@ def _path_heading(path: np.ndarray, s: np.ndarray, half_window_m: float = 1.5) -
     b = interpolate_at(path, s + half_window_m)
     d = b - a
     return np.arctan2(d[:, 1], d[:, 0])
-
-
-def with_style(net: RoadNetwork, **changes) -> RoadNetwork:
-    """The same network with every edge's style changed (e.g. ``centre_line=1``), for tests and demos."""
-    return replace(net, styles=[replace(s, **changes) for s in net.styles])
