@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import List, Optional
 
@@ -20,14 +21,19 @@ from ._common import console, fail, user_errors
 from .progress import make_progress
 
 
+MAX_OFFSET_M = 50.0
+"""Largest route offset accepted: the BEV spans ±32 m sideways, so a larger shift puts the route off the grid."""
+MAX_REPEATS = 100
+
+
 def floats(text: str, flag: str) -> tuple[float, ...]:
-    """Comma-separated non-negative metres, e.g. ``0,1,2,3``."""
+    """Comma-separated route offsets in metres, e.g. ``0,1,2,3``: finite, 0 to :data:`MAX_OFFSET_M`."""
     try:
         vals = tuple(float(v) for v in text.split(",") if v.strip())
     except ValueError:
         fail(f"{flag} takes comma-separated metres like 0,1,2,3 (got {text!r})")
-    if not vals or any(v < 0 for v in vals):
-        fail(f"{flag} needs one or more non-negative offsets in metres (got {text!r})")
+    if not vals or not all(math.isfinite(v) and 0 <= v <= MAX_OFFSET_M for v in vals):
+        fail(f"{flag} needs one or more offsets between 0 and {MAX_OFFSET_M:g} m (got {text!r})")
     return vals
 
 
@@ -96,8 +102,13 @@ def eval_command(
         fail(f"--metric must be paper or aligned (got {metric!r})")
     if perturb_mode not in ("lateral", "perpendicular"):
         fail(f"--perturb-mode must be lateral or perpendicular (got {perturb_mode!r})")
-    if repeats < 1:
-        fail(f"--repeats must be at least 1 (got {repeats})")
+    if not 1 <= repeats <= MAX_REPEATS:
+        fail(f"--repeats must be between 1 and {MAX_REPEATS} (got {repeats})")
+    if seed < 0:
+        fail(f"--seed must be a non-negative integer (got {seed})")
+    for flag, path in (("--report", report), ("--export-mcap", export_mcap)):
+        if path is not None and path.is_dir():
+            fail(f"{flag} {path} is a folder; pass a file name, e.g. {path / ('report.json' if flag == '--report' else 'eval.mcap')}")
     if select not in SELECTIONS:
         fail(f"--select must be one of {', '.join(SELECTIONS)} (got {select!r})")
     if samples < 1:

@@ -173,6 +173,8 @@ def find_stores(path: Path | str) -> list[Path]:
     path = Path(path)
     if path.name.endswith(STORE_SUFFIX) and (path / "zarr.json").is_file():
         return [path]
+    if path.is_file():
+        raise StoreError(f"{path} is a file, not a shard store; pass a <name>.zarr store or the output folder of topotraj ingest")
     if not path.is_dir():
         raise StoreError(f"{path} does not exist; pass the output folder of topotraj ingest")
     return sorted(p for p in path.iterdir() if p.name.endswith(STORE_SUFFIX) and (p / "zarr.json").is_file())
