@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from ...errors import SourceError
+from .lib_errors import CHUNK_ERRORS, MCAP_ERRORS, SUMMARY_ERRORS, rosbags_errors
 from .mcap_chunks import ChunkMessage, Location, McapChunks
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -131,7 +132,7 @@ class Backend:
     start_ns: int | None = None
     end_ns: int | None = None
 
-    def reopen(self) -> "Backend":
+    def reopen(self) -> Backend:
         """A fresh reader of the same kind over the same file (no rescans)."""
         raise NotImplementedError
 
@@ -201,7 +202,7 @@ class Backend:
                 m: ChunkMessage = next(it)
             except StopIteration:
                 return
-            except Exception as e:  # McapChunkError, zstd/lz4 errors, a short read
+            except CHUNK_ERRORS as e:
                 raise _corrupt(self.path, primary, n, e, topics) from e
             n += 1
             ch = chunks.channels[m.channel_id]
@@ -215,7 +216,7 @@ class Backend:
         ch = chunks.channels[loc.channel]
         try:
             data = chunks.read(loc, log_ns)
-        except Exception as e:
+        except CHUNK_ERRORS as e:
             raise SourceError(
                 f"{self.path}: reading a {ch.topic} message at log time {log_ns} ns failed ({type(e).__name__}: "
                 f"{str(e).strip() or 'no detail'}); the file is corrupt or changed since it was indexed — re-export it"
@@ -225,7 +226,7 @@ class Backend:
     def close(self) -> None:
         pass
 
-    def __enter__(self) -> "Backend":
+    def __enter__(self) -> Backend:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -266,7 +267,7 @@ class RosbagsBackend(Backend):
         self._chunks: McapChunks | None | bool = False  # False: not looked at yet
         self._refs: dict[int, Any] = {}
 
-    def reopen(self) -> "RosbagsBackend":
+    def reopen(self) -> RosbagsBackend:
         return RosbagsBackend(self.path, self._fmt)
 
     def _mcap_chunks(self) -> McapChunks | None:
@@ -284,7 +285,7 @@ class RosbagsBackend(Backend):
                     path = mcaps[0]
             try:
                 chunks = McapChunks(path) if path is not None else None
-            except Exception:  # no chunk index (or an unreadable summary): rosbags reads it by scanning
+            except SUMMARY_ERRORS:  # no chunk index (or an unreadable summary): rosbags reads it by scanning
                 chunks = None
             if chunks is not None:
                 refs = self._connections_for(chunks)
@@ -334,7 +335,7 @@ class RosbagsBackend(Backend):
                 conn, t, raw = next(it)
             except StopIteration:
                 return
-            except Exception as e:  # rosbags raises ReaderError, OSError (bz2), lz4/zstd errors…
+            except rosbags_errors().read as e:
                 raise _corrupt(self.path, named, n, e, others) from e
             n += 1
             yield RawMessage(conn.topic, int(t), raw, conn)
@@ -345,7 +346,7 @@ class RosbagsBackend(Backend):
             typ = normalize_msgtype(typ)
         try:
             return self._reader.deserialize(msg.data, typ)
-        except Exception as e:
+        except rosbags_errors().decode as e:
             raise SourceError(
                 f"{self.path}: a {msg.ref.msgtype} message on {msg.topic} at log time {msg.log_ns} ns could not "
                 f"be decoded ({e}); the message is corrupt or its type definition does not match"
@@ -356,14 +357,14 @@ class RosbagsBackend(Backend):
             self._chunks.close()
         try:
             self._reader.close()
-        except Exception:
+        except rosbags_errors().close:  # already closed, or a file that fails to close: nothing to keep
             pass
 
 
 class McapBackend(Backend):
     """The ``mcap`` reader with ROS1 and ROS2 decoders; streams through files without a usable index."""
 
-    def __init__(self, path: Path, *, allow_truncated: bool = True, catalog: "McapCatalog | None" = None):
+    def __init__(self, path: Path, *, allow_truncated: bool = True, catalog: McapCatalog | None = None):
         from mcap.reader import SeekingReader
 
         super().__init__(path=path, files=[path])
@@ -372,7 +373,7 @@ class McapBackend(Backend):
         try:
             self._reader = SeekingReader(self._f)
             header = self._reader.get_header()
-        except Exception as e:
+        except MCAP_ERRORS as e:
             self._f.close()
             raise SourceError(f"{path}: the MCAP header cannot be read ({e}); the file is corrupt") from e
         self.profile = header.profile
@@ -383,7 +384,7 @@ class McapBackend(Backend):
         try:
             self._summary = self._reader.get_summary()
             self._summary_error = None
-        except Exception as e:  # a truncated file has no readable footer
+        except MCAP_ERRORS as e:  # a truncated file has no readable footer
             self._summary = None
             self._summary_error = f"{type(e).__name__}: {e}"
         self.indexed = self._summary is not None and len(self._summary.chunk_indexes) > 0
@@ -422,7 +423,7 @@ class McapBackend(Backend):
                 item = next(it)
             except StopIteration:
                 return
-            except Exception as e:
+            except MCAP_ERRORS as e:
                 # Whatever is cut short or corrupt, everything before it was complete and is kept.
                 note = (
                     f"the file ends inside a record after {n} complete messages "
@@ -439,7 +440,7 @@ class McapBackend(Backend):
             n += 1
             yield item
 
-    def _scan(self) -> "McapCatalog":
+    def _scan(self) -> McapCatalog:
         """One pass over a file without a usable summary: topics, types, counts and the time span."""
         topics: dict[str, list] = {}
         t0 = t1 = None
@@ -455,7 +456,7 @@ class McapBackend(Backend):
             notes["index"] = "no summary section (unindexed MCAP); read by streaming"
         return McapCatalog({k: (v[0], v[1]) for k, v in topics.items()}, t0, t1, notes)
 
-    def reopen(self) -> "McapBackend":
+    def reopen(self) -> McapBackend:
         return McapBackend(self.path, allow_truncated=self.allow_truncated, catalog=self.catalog)
 
     def _mcap_chunks(self) -> McapChunks | None:
@@ -497,9 +498,7 @@ class McapBackend(Backend):
                 schema, channel, message = next(it)
             except StopIteration:
                 return
-            except SourceError:
-                raise
-            except Exception as e:
+            except MCAP_ERRORS as e:  # (a SourceError of a truncated stream passes through)
                 raise _corrupt(self.path, named, n, e, others) from e
             n += 1
             yield RawMessage(channel.topic, int(message.log_time), message.data, (schema, channel))
@@ -526,6 +525,9 @@ class McapBackend(Backend):
         try:
             return dec(bytes(msg.data))
         except Exception as e:
+            # Deliberately broad: mcap-ros1 (genpy-generated code) and mcap-ros2 (its dynamic CDR reader)
+            # decode garbage with whatever that code hits (struct.error, IndexError, UnicodeDecodeError,
+            # ValueError, RuntimeError, NotImplementedError, genpy.DeserializationError…), no common type.
             raise SourceError(
                 f"{self.path}: a {schema.name if schema else 'schemaless'} message on {msg.topic} at log time "
                 f"{msg.log_ns} ns could not be decoded ({e}); the message is corrupt"
@@ -558,19 +560,17 @@ def open_backend(path: Path, *, allow_truncated: bool = True) -> Backend:
 
             try:
                 profile = SeekingReader(f).get_header().profile
-            except Exception as e:
+            except MCAP_ERRORS as e:
                 raise SourceError(f"{path}: the MCAP header cannot be read ({e}); the file is corrupt") from e
         if profile == "ros2":
             try:
                 return RosbagsBackend(path, fmt)
-            except Exception:  # AnyReaderError for a truncated file, an unreadable index, an odd schema: stream it
+            except rosbags_errors().read:  # a truncated file, an unreadable index, an odd schema: stream it
                 pass
         return McapBackend(path, allow_truncated=allow_truncated)
     try:
         return RosbagsBackend(path, fmt)
-    except SourceError:
-        raise
-    except Exception as e:
+    except rosbags_errors().read as e:
         raise SourceError(
             f"{path} cannot be opened as a {'ROS1 bag' if fmt == 'rosbag1' else 'ROS2 bag'} "
             f"({type(e).__name__}: {e}); the file is corrupt or incomplete — re-export it, or for a ROS1 bag "

@@ -71,6 +71,69 @@ def make_transform(translation: np.ndarray, quat: np.ndarray) -> np.ndarray:
     return t
 
 
+# Vehicle frame (REP 103: x forward, y left, z up) → ego frame (x right, y forward, z up).
+EGO_FROM_VEHICLE = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+def lidar_to_ego(t_vl: np.ndarray, sensor_height_m: float) -> tuple[np.ndarray, float]:
+    """4 × 4 cloud frame → ego frame (SPEC §2) from ``T_vehicle_lidar`` (4 × 4), and the z shift in metres.
+
+    The ego frame is the vehicle frame turned to x right, y forward, z up and raised by
+    ``sensor_height_m − (LiDAR height above the vehicle origin)``, so the ground is near z = 0.
+    """
+    z_shift = sensor_height_m - float(t_vl[2, 3])
+    ego = np.eye(4)
+    ego[:3, :3] = EGO_FROM_VEHICLE
+    ego[2, 3] = z_shift
+    return ego @ t_vl, z_shift
+
+
+def rpy_deg(r: np.ndarray) -> np.ndarray:
+    """(3,) roll, pitch, yaw in degrees (ZYX) of a 3 × 3 rotation matrix."""
+    return np.degrees(
+        [np.arctan2(r[2, 1], r[2, 2]), np.arcsin(np.clip(-r[2, 0], -1, 1)), np.arctan2(r[1, 0], r[0, 0])]
+    )
+
+
+def lidar_extrinsics(
+    lidar_frame: str, vehicle: str | None, t_vl: np.ndarray | None, sensor_height_m: float, use_calib: bool = True
+) -> tuple[np.ndarray, dict]:
+    """4 × 4 cloud frame → ego frame, and the ``lidar_extrinsics`` note that says how it was made.
+
+    Args:
+        lidar_frame: the cloud's frame_id.
+        vehicle: the vehicle frame (None: none known, or calibration off).
+        t_vl: 4 × 4 ``T_vehicle_lidar`` (identity where the cloud is in the vehicle frame), or None where
+            /tf_static does not have it: then the KITTI Velodyne mounting (x forward, y left, z up at the
+            vehicle origin) is taken.
+        sensor_height_m: LiDAR height above the ground.
+        use_calib: False when calibration is off (only changes what the note says).
+    """
+    if t_vl is None:
+        t_vl = np.eye(4)
+        why = (
+            "calibration off (use_calib=False)"
+            if not use_calib
+            else f"no /tf_static from '{lidar_frame}' to {repr(vehicle) if vehicle else 'a vehicle frame'}"
+        )
+        how = f"KITTI default: '{lidar_frame}' taken as x forward, y left, z up at the vehicle origin ({why})"
+        source = "kitti-default"
+    elif vehicle == lidar_frame:
+        how, source = f"'{lidar_frame}' is the vehicle frame", "identity"
+    else:
+        how, source = f"/tf_static {vehicle}->{lidar_frame}", "tf_static"
+    tf, z_shift = lidar_to_ego(t_vl, sensor_height_m)
+    note = {
+        "source": source,
+        "applied": how,
+        "vehicle_frame": vehicle,
+        "translation_m": [round(float(v), 6) for v in t_vl[:3, 3]],
+        "rpy_deg": [round(float(v), 4) for v in rpy_deg(t_vl[:3, :3])],
+        "z_shift_m": round(z_shift, 6),
+    }
+    return tf, note
+
+
 def invert(t: np.ndarray) -> np.ndarray:
     """Inverse of (..., 4, 4) rigid transforms."""
     t = np.asarray(t, dtype=np.float64)

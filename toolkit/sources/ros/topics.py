@@ -1,0 +1,108 @@
+"""Which topics of a recording :class:`~.reader.RosRecording` reads, found by message type.
+
+Each role (LiDAR, IMU, GNSS, odometry) takes the busiest topic of its type unless one is given, which is
+then checked; the pose candidates are tried in the order NavSatFix, /tf, Odometry.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from ...errors import SourceError
+from .backend import TopicInfo
+
+POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
+NAVSATFIX = "sensor_msgs/msg/NavSatFix"
+IMU = "sensor_msgs/msg/Imu"
+ODOMETRY = "nav_msgs/msg/Odometry"
+TFMESSAGE = "tf2_msgs/msg/TFMessage"
+POSE_TYPES = {NAVSATFIX: "navsatfix", TFMESSAGE: "tf", ODOMETRY: "odometry"}
+"""Message type of a pose topic → the kind of track it gives."""
+
+
+def topic_listing(topics: Mapping[str, TopicInfo], limit: int = 20) -> str:
+    """"/a (Type, 12), /b (Type, 3), …" for error messages: at most ``limit`` topics, sorted by name."""
+    items = [f"{t} ({i.msgtype.split('/')[-1]}, {i.count})" for t, i in sorted(topics.items())]
+    if not items:
+        return "none"
+    more = len(items) - limit
+    return ", ".join(items[:limit]) + (f" and {more} more" if more > 0 else "")
+
+
+def check_topic(path: Path, topics: Mapping[str, TopicInfo], role: str, types: set[str], topic: str) -> str:
+    """The message type of ``topic``, after checking that it exists and is one of ``types`` (else SourceError)."""
+    info = topics.get(topic)
+    if info is None:
+        raise SourceError(f"{path} has no topic {topic!r} for the {role}; its topics are {topic_listing(topics)}")
+    if info.msgtype not in types:
+        raise SourceError(
+            f"{path}: topic {topic} is {info.msgtype}, not {' or '.join(sorted(types))} as the {role} needs; "
+            f"its topics are {topic_listing(topics)}"
+        )
+    return info.msgtype
+
+
+def pick_topic(
+    path: Path, topics: Mapping[str, TopicInfo], role: str, types: set[str], override: str | None, notes: dict
+) -> str | None:
+    """``override`` (checked), else the topic of one of ``types`` with the most messages (ties: by name).
+
+    Where several topics qualify, the choice is written to ``notes["topic_choices"][role]``.
+    """
+    if override is not None:
+        check_topic(path, topics, role, types, override)
+        return override
+    cands = [i for i in topics.values() if i.msgtype in types and i.count > 0]
+    if not cands:
+        return None
+    best = sorted(cands, key=lambda i: (-i.count, i.topic))[0]
+    if len(cands) > 1:
+        notes.setdefault("topic_choices", {})[role] = (
+            f"{best.topic} chosen (most messages) over {', '.join(sorted(i.topic for i in cands if i is not best))}"
+        )
+    return best.topic
+
+
+def _tf_named(topics: Mapping[str, TopicInfo], name: str) -> str | None:
+    return name if topics.get(name, TopicInfo("", "", 0)).msgtype == TFMESSAGE else None
+
+
+@dataclass(frozen=True)
+class TopicChoice:
+    """The topics a recording is read from (None where it has none)."""
+
+    lidar: str | None
+    imu: str | None
+    tf: str | None  # "/tf" where it is a TFMessage topic
+    tf_static: str | None  # "/tf_static" likewise
+    pose_candidates: list[tuple[str, str]]  # (kind, topic), tried in this order
+
+
+def choose_topics(
+    path: Path,
+    topics: Mapping[str, TopicInfo],
+    notes: dict,
+    *,
+    lidar_topic: str | None = None,
+    pose_topic: str | None = None,
+    imu_topic: str | None = None,
+) -> TopicChoice:
+    """The LiDAR, IMU, /tf, /tf_static and pose topics; overrides are checked (SourceError if unusable)."""
+    lidar = pick_topic(path, topics, "LiDAR", {POINTCLOUD2}, lidar_topic, notes)
+    imu = pick_topic(path, topics, "IMU", {IMU}, imu_topic, notes)
+    tf, tf_static = _tf_named(topics, "/tf"), _tf_named(topics, "/tf_static")
+    if pose_topic is not None:
+        cands = [(POSE_TYPES[check_topic(path, topics, "pose", set(POSE_TYPES), pose_topic)], pose_topic)]
+    else:
+        cands = []
+        gnss = pick_topic(path, topics, "GNSS", {NAVSATFIX}, None, notes)
+        if gnss:
+            cands.append(("navsatfix", gnss))
+        if tf and topics[tf].count:
+            cands.append(("tf", tf))
+        odom = pick_topic(path, topics, "odometry", {ODOMETRY}, None, notes)
+        if odom:
+            cands.append(("odometry", odom))
+    return TopicChoice(lidar, imu, tf, tf_static, cands)
