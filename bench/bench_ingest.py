@@ -24,7 +24,17 @@ from topotraj.toolkit.synth.plain_drive import write_plain_drive
 from topotraj.toolkit.synth.ros_writers import SensorScan, write_mcap
 from topotraj.toolkit.track import PoseTrack
 
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "realdata" / "kitti_raw_2011_10_03_drive_0027_f0-5" / "2011_10_03" / "2011_10_03_drive_0027_sync" / "velodyne_points" / "data"
+REAL = (
+    Path(__file__).resolve().parents[2]
+    / "shared"
+    / "data"
+    / "realdata"
+    / "kitti_raw_2011_10_03_drive_0027_f0-5"
+    / "2011_10_03"
+    / "2011_10_03_drive_0027_sync"
+    / "velodyne_points"
+    / "data"
+)
 
 
 def real_scans() -> list[np.ndarray]:
@@ -47,8 +57,11 @@ def make(root: Path, frames: int, n: int) -> tuple[list[Path], list[Path], list[
         velo.mkdir(parents=True, exist_ok=True)
         for k in range(len(track)):
             scans[k % len(scans)].tofile(velo / f"{k:010d}.bin")
-        mcap = write_mcap(root / f"r{i}" / f"drive{i}.mcap", track,
-                          (SensorScan(int(t), scans[k % len(scans)]) for k, t in enumerate(track.t_ns)))
+        mcap = write_mcap(
+            root / f"r{i}" / f"drive{i}.mcap",
+            track,
+            (SensorScan(int(t), scans[k % len(scans)]) for k, t in enumerate(track.t_ns)),
+        )
         kitti.append(drive)
         mcaps.append(mcap)
         clicks.append(click)
@@ -75,8 +88,10 @@ def main() -> None:
         res = ingest_many(sources, out, maps, IngestOptions(), workers=args.workers)
         dt = time.perf_counter() - t0
         n = sum(r.samples for r in res)
-        print(f"{kind}: {len(sources)} recordings, {n} labelled samples with BEV in {dt:.1f} s = {n / dt:.0f} samples/s "
-              f"({args.workers} workers, incl. process start-up)")
+        print(
+            f"{kind}: {len(sources)} recordings, {n} labelled samples with BEV in {dt:.1f} s = {n / dt:.0f} samples/s "
+            f"({args.workers} workers, incl. process start-up)"
+        )
     print(f"machine: {platform.machine()} {os.cpu_count()} cores, python {platform.python_version()}")
 
 

@@ -60,9 +60,13 @@ def main() -> None:
         for batch in loader:
             n += len(batch["index"])
         dt = time.perf_counter() - t0
-        print(f"epoch {epoch}: {n} samples in {dt:.2f} s = {n / dt:.0f} samples/s per core "
-              f"(flip p=0.5, route shift ±1.5625 m, batch {args.batch})")
-    print(f"machine: {platform.machine()} {platform.processor() or ''} {os.cpu_count()} cores, python {platform.python_version()}, torch {torch.__version__}")
+        print(
+            f"epoch {epoch}: {n} samples in {dt:.2f} s = {n / dt:.0f} samples/s per core "
+            f"(flip p=0.5, route shift ±1.5625 m, batch {args.batch})"
+        )
+    print(
+        f"machine: {platform.machine()} {platform.processor() or ''} {os.cpu_count()} cores, python {platform.python_version()}, torch {torch.__version__}"
+    )
 
 
 if __name__ == "__main__":

@@ -125,8 +125,10 @@ def main(argv: list[str] | None = None) -> int:
     pred, gt = random_walks(args.pairs)
     for variant in ("paper", "aligned"):
         sec = best_seconds(lambda: metrics.aligned_distance(pred, gt, variant), args.repeats)
-        print(f"  worst case (random walks, ~all curves fold), aligned_distance {variant:<7} K=1: "
-              f"{sec * 1e3:8.1f} ms  {args.pairs / sec:>12,.0f} pairs/s  (not part of the target)")
+        print(
+            f"  worst case (random walks, ~all curves fold), aligned_distance {variant:<7} K=1: "
+            f"{sec * 1e3:8.1f} ms  {args.pairs / sec:>12,.0f} pairs/s  (not part of the target)"
+        )
     pred, _, gt = make_batch(2000, 1)
     print(f"  for scale: a per-pair Python loop of the reference recipe: {loop_pairs_per_s(pred, gt):>12,.0f} pairs/s")
     print("target met" if ok else "target NOT met")

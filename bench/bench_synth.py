@@ -77,9 +77,16 @@ def time_scans(world, track, rig, frames: np.ndarray) -> dict:
         cpu.append(time.process_time() - c)
         pts.append(len(scan.points))
     w, c = np.array(wall), np.array(cpu)
-    return {"n": len(w), "wall_ms": 1e3 * np.median(w), "cpu_ms": 1e3 * np.median(c), "mean_cpu_ms": 1e3 * c.mean(),
-            "p90_cpu_ms": 1e3 * np.percentile(c, 90), "scans_per_s": 1.0 / c.mean(), "points": float(np.mean(pts)),
-            "rays": sim.n_rays}
+    return {
+        "n": len(w),
+        "wall_ms": 1e3 * np.median(w),
+        "cpu_ms": 1e3 * np.median(c),
+        "mean_cpu_ms": 1e3 * c.mean(),
+        "p90_cpu_ms": 1e3 * np.percentile(c, 90),
+        "scans_per_s": 1.0 / c.mean(),
+        "points": float(np.mean(pts)),
+        "rays": sim.n_rays,
+    }
 
 
 def speed(n_scans: int) -> list[tuple[str, dict, float]]:
@@ -91,18 +98,42 @@ def speed(n_scans: int) -> list[tuple[str, dict, float]]:
     world = synth.world_from_track(track, "urban", seed=0)
     build = time.process_time() - a
     start = 150
-    rows.append(("urban, HDL-64E, consecutive frames", time_scans(world, track, synth.KITTI_RIG, np.arange(start, start + n_scans + 1)), build))
+    rows.append(
+        (
+            "urban, HDL-64E, consecutive frames",
+            time_scans(world, track, synth.KITTI_RIG, np.arange(start, start + n_scans + 1)),
+            build,
+        )
+    )
     world = synth.world_from_track(track, "urban", seed=0)  # fresh tile cache
-    rows.append(("urban, HDL-64E, every 10th frame", time_scans(world, track, synth.KITTI_RIG, np.arange(start, start + 10 * (n_scans // 2) + 1, 10)), build))
+    rows.append(
+        (
+            "urban, HDL-64E, every 10th frame",
+            time_scans(world, track, synth.KITTI_RIG, np.arange(start, start + 10 * (n_scans // 2) + 1, 10)),
+            build,
+        )
+    )
     net = synth.rural_network(seed=1)
     drive = synth.route_drive(net, seed=1, length_m=2000.0)
     a = time.process_time()
     world = synth.world_from_network(net, drive, seed=1)
     build = time.process_time() - a
     n = len(drive.track)
-    rows.append(("rural, Pandar64, consecutive frames", time_scans(world, drive.track, synth.RURAL_RIG, np.arange(100, min(n, 100 + n_scans + 1))), build))
+    rows.append(
+        (
+            "rural, Pandar64, consecutive frames",
+            time_scans(world, drive.track, synth.RURAL_RIG, np.arange(100, min(n, 100 + n_scans + 1))),
+            build,
+        )
+    )
     world = synth.world_from_network(net, drive, seed=1)
-    rows.append(("rural, Pandar64, every 10th frame", time_scans(world, drive.track, synth.RURAL_RIG, np.arange(100, min(n, 100 + 10 * (n_scans // 2) + 1), 10)), build))
+    rows.append(
+        (
+            "rural, Pandar64, every 10th frame",
+            time_scans(world, drive.track, synth.RURAL_RIG, np.arange(100, min(n, 100 + 10 * (n_scans // 2) + 1), 10)),
+            build,
+        )
+    )
     return rows
 
 
@@ -123,12 +154,15 @@ def realism(n_scans: int, images: bool) -> tuple[list[str], dict, dict, list]:
         world = synth.world_from_track(track, "urban", seed=seed)
         frames = np.linspace(0, len(track) - 1, per_seed + 2).astype(int)[1:-1] + 7 * seed
         sim = synth.LidarSimulator(world)
-        for i, scan in sim.render_track(track, frames):
+        for _, scan in sim.render_track(track, frames):
             synth_stats.append(bev_statistics(scan.points) | range_profile(scan.points))
             if len(previews) < 3 and seed == 0:
                 previews.append(scan.points)
     keys = list(real[0])
-    agg = lambda rows: {k: (float(np.nanmean([r[k] for r in rows])), float(np.nanstd([r[k] for r in rows]))) for k in keys}
+
+    def agg(rows):
+        return {k: (float(np.nanmean([r[k] for r in rows])), float(np.nanstd([r[k] for r in rows]))) for k in keys}
+
     if images:
         import cv2
 
@@ -136,7 +170,7 @@ def realism(n_scans: int, images: bool) -> tuple[list[str], dict, dict, list]:
         cv2.imwrite(str(IMG / "synth_urban_bev.png"), bev_image(previews[0]))
         # the start of KITTI 00 (the real scans' place) in a synthetic town, next to the real scan
         world = synth.world_from_track(track.subset(np.arange(600)), "urban", seed=0)
-        (_, first), = synth.LidarSimulator(world).render_track(track.subset(np.arange(600)), np.array([0]))
+        ((_, first),) = synth.LidarSimulator(world).render_track(track.subset(np.arange(600)), np.array([0]))
         strip = np.hstack([bev_image(real_pts[0]), bev_image(first.points), bev_image(previews[1])])
         cv2.imwrite(str(IMG / "synth_vs_real_bev.png"), strip)
         net = synth.rural_network(seed=1)
@@ -176,8 +210,10 @@ def main() -> None:
     print("| profile | rays/scan | points/scan | median ms | mean ms | p90 ms | scans/s per core | world build s |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for name, r, build in speed(args.scans):
-        print(f"| {name} | {r['rays']:,} | {r['points']:,.0f} | {r['cpu_ms']:.1f} ({r['wall_ms']:.1f}) | "
-              f"{r['mean_cpu_ms']:.1f} | {r['p90_cpu_ms']:.1f} | **{r['scans_per_s']:.1f}** | {build:.2f} |")
+        print(
+            f"| {name} | {r['rays']:,} | {r['points']:,.0f} | {r['cpu_ms']:.1f} ({r['wall_ms']:.1f}) | "
+            f"{r['mean_cpu_ms']:.1f} | {r['p90_cpu_ms']:.1f} | **{r['scans_per_s']:.1f}** | {build:.2f} |"
+        )
 
     keys, real, syn, counts = realism(args.realism_scans, not args.no_images)
     print(f"\n## realism: real KITTI HDL-64E ({counts[0]} scans) vs synthetic KITTI-like ({counts[1]} scans), mean ± sd")

@@ -37,10 +37,14 @@ def machine(device: torch.device) -> str:
 
 def random_batch(b: int, grid: BevGrid, params: LabelParams, device: torch.device) -> dict[str, torch.Tensor]:
     h, w = grid.scaled_shape(params.target_scale)
-    return {"bev": torch.randint(0, 255, (b, 3, *grid.shape), dtype=torch.uint8),
-            "route_mask": (torch.rand(b, *grid.shape) > 0.95).to(torch.uint8),
-            "heatmap": torch.rand(b, params.num_future, h, w), "target_uv": torch.rand(b, params.num_future, 2),
-            "future": torch.randn(b, params.num_future, 2).cumsum(1), "traj_mask": (torch.rand(b, h, w) > 0.9).to(torch.uint8)}
+    return {
+        "bev": torch.randint(0, 255, (b, 3, *grid.shape), dtype=torch.uint8),
+        "route_mask": (torch.rand(b, *grid.shape) > 0.95).to(torch.uint8),
+        "heatmap": torch.rand(b, params.num_future, h, w),
+        "target_uv": torch.rand(b, params.num_future, 2),
+        "future": torch.randn(b, params.num_future, 2).cumsum(1),
+        "traj_mask": (torch.rand(b, h, w) > 0.9).to(torch.uint8),
+    }
 
 
 def bench(profile: str, name: str, device: torch.device, steps: int, store: str | None) -> None:
@@ -52,7 +56,9 @@ def bench(profile: str, name: str, device: torch.device, steps: int, store: str 
     cl = cfg.train.channels_last == "on" or (cfg.train.channels_last == "auto" and device.type == "cuda")
     if cl:
         model = model.to(memory_format=torch.channels_last)
-    amp = {"auto": torch.bfloat16 if device.type == "cuda" else None, "bf16": torch.bfloat16, "fp16": torch.float16, "off": None}[cfg.train.amp]
+    amp = {"auto": torch.bfloat16 if device.type == "cuda" else None, "bf16": torch.bfloat16, "fp16": torch.float16, "off": None}[
+        cfg.train.amp
+    ]
     opt = build_optimizer(model, cfg.train)
     sched = build_scheduler(opt, cfg.train, 10_000)
     b = cfg.train.batch_size
@@ -115,8 +121,10 @@ def bench(profile: str, name: str, device: torch.device, steps: int, store: str 
             if i >= 2:
                 inf.append(time.perf_counter() - t)
     where = "loader + model" if store else "model step"
-    print(f"{profile:>5} {name:<12} {count_parameters(model) / 1e6:6.2f} M params  batch {b:>3}  "
-          f"train {train_sps:7.1f} samples/s ({where}, median of {steps})  inference {1000 * statistics.median(inf):6.1f} ms/frame")
+    print(
+        f"{profile:>5} {name:<12} {count_parameters(model) / 1e6:6.2f} M params  batch {b:>3}  "
+        f"train {train_sps:7.1f} samples/s ({where}, median of {steps})  inference {1000 * statistics.median(inf):6.1f} ms/frame"
+    )
 
 
 def main() -> None:

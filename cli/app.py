@@ -14,7 +14,6 @@ app = typer.Typer(
 
 # Commands are registered explicitly so the imports show what the CLI depends on.
 from topotraj.cli.build_map import build_map_command  # noqa: E402
-
 from topotraj.cli.demo import demo_command  # noqa: E402
 from topotraj.cli.evaluate import eval_command  # noqa: E402
 from topotraj.cli.ingest import ingest_command, label_command  # noqa: E402

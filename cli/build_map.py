@@ -33,8 +33,7 @@ def build_map_command(
         Optional[str],
         typer.Option(
             "--crs",
-            help="Projected CRS in metres to build the map in, e.g. EPSG:32632 (UTM 32N). "
-            "Default: the UTM zone of the points.",
+            help="Projected CRS in metres to build the map in, e.g. EPSG:32632 (UTM 32N). Default: the UTM zone of the points.",
             show_default=False,
         ),
     ] = None,

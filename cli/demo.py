@@ -24,8 +24,8 @@ from topotraj.toolkit.eval.plots import offset_plot
 from topotraj.toolkit.eval.report import build_report, write_report, write_rows_csv
 from topotraj.toolkit.export.recording import export_results
 from topotraj.toolkit.ingest import IngestOptions, ingest_recording
-from topotraj.toolkit.maps.io import load_map, write_map
 from topotraj.toolkit.maps.build import build_map
+from topotraj.toolkit.maps.io import load_map, write_map
 from topotraj.toolkit.synth.synthesise import SynthRequest, synthesise
 
 from ._common import console, user_errors
@@ -42,14 +42,18 @@ short training drive that is what lets a few minutes of CPU training beat consta
 @user_errors
 def demo_command(
     out: Path = typer.Option(Path("demo-output"), "--out", help="Folder for everything the demo writes."),
-    seed: int = typer.Option(1, "--seed", help="Seed of the training world and drive; the test drive uses seed + 2 (another town of the same kind)."),
+    seed: int = typer.Option(
+        1, "--seed", help="Seed of the training world and drive; the test drive uses seed + 2 (another town of the same kind)."
+    ),
     length_m: float = typer.Option(1200.0, "--length-m", help="Length of the generated training drive in metres."),
     test_length_m: float = typer.Option(600.0, "--test-length-m", help="Length of the generated test drive in metres."),
     epochs: int = typer.Option(16, "--epochs", help="Epochs of lite training (a few minutes on two CPU cores)."),
     paper_input: bool = typer.Option(False, "--paper-input", help="Train on BEV + route only (no past channel), as the paper."),
     device: str = typer.Option("cpu", "--device", help="cpu | cuda."),
     pictures: int = typer.Option(6, "--pictures", help="How many test samples to draw (worst by the trained model's FDE)."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Retrain from scratch instead of continuing the run an earlier demo left."),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="Retrain from scratch instead of continuing the run an earlier demo left."
+    ),
 ) -> None:
     """Synthesise a training and a test drive with their clicked maps, build-map → ingest → train lite →
     eval against const-vel and route (route offsets 0 and 1 m) → reports, pictures, plot and MCAP."""
@@ -59,15 +63,24 @@ def demo_command(
     stores = {}
     for role, s, length in (("train", seed, length_m), ("test", seed + 2, test_length_m)):
         stores[role] = _drive(out, role, s, length)
-    console.print(f"3. train lite ({epochs} epochs{'' if paper_input else ', past keyframes as a 5th channel'}) on the train drive")
+    console.print(
+        f"3. train lite ({epochs} epochs{'' if paper_input else ', past keyframes as a 5th channel'}) on the train drive"
+    )
     run = out / "run"
     cfg = load_config("lite", [f"train.epochs={epochs}", f"train.seed={seed}", *([] if paper_input else DEMO_SETTINGS)])
     if overwrite and run.exists():
         shutil.rmtree(run)
     # a run left by an earlier demo continues (or, when complete, is reused) as topotraj train --resume would
-    train_with_bars(TrainRequest(data=[stores["train"]], out=run, cfg=cfg, device=device,
-                                 resume=(run / "checkpoints" / "last.pt").exists(),
-                                 command=["topotraj", "demo", "--out", str(out)]))
+    train_with_bars(
+        TrainRequest(
+            data=[stores["train"]],
+            out=run,
+            cfg=cfg,
+            device=device,
+            resume=(run / "checkpoints" / "last.pt").exists(),
+            command=["topotraj", "demo", "--out", str(out)],
+        )
+    )
     # last.pt: nothing was selected on the test drive
     predictors: list[NamedPredictor] = [open_predictor(str(run / "checkpoints" / "last.pt"), device)]
     predictors += [open_predictor(m) for m in NONLEARNED]
@@ -84,11 +97,19 @@ def demo_command(
     console.print(f"4. eval on the test drive ({reports[0]['samples']} samples it has never seen) → {out}/report-*.json")
     console.print(comparison_table(f"test drive — {reports[0]['samples']} samples, metric paper", reports))
     plot = offset_plot(reports, out / "offsets.png", "demo test drive — metric paper")
-    drawn = write_pictures(out / "pictures", test, [PicturedModel(p.label, r, p.learned.overlays if p.learned else None)
-                                                    for p, r in zip(predictors, results)], pictures, "worst", seed)
+    drawn = write_pictures(
+        out / "pictures",
+        test,
+        [PicturedModel(p.label, r, p.learned.overlays if p.learned else None) for p, r in zip(predictors, results)],
+        pictures,
+        "worst",
+        seed,
+    )
     mcap = export_results(out / "predictions.mcap", test, list(zip(short_names(predictors), results)))
-    console.print(f"5. offset plot → {plot}; the {len(drawn) - 1} worst test samples → {out / 'pictures'}; "
-                  f"Foxglove → {mcap[0]} (open it in Foxglove: File → Open local file)")
+    console.print(
+        f"5. offset plot → {plot}; the {len(drawn) - 1} worst test samples → {out / 'pictures'}; "
+        f"Foxglove → {mcap[0]} (open it in Foxglove: File → Open local file)"
+    )
     _verdict(reports, time.perf_counter() - started)
 
 
@@ -96,13 +117,25 @@ def _drive(out: Path, role: str, seed: int, length_m: float) -> Path:
     """Synthesise one drive with its clicks, build its map and ingest it; returns the store folder."""
     step = 1 if role == "train" else 2
     with stage_bars(f"synth {role}") as progress:
-        paths = synthesise(SynthRequest(out=out / f"{role}-recording", formats=("kitti",), length_m=length_m, seed=seed,
-                                        keyframes_only=True, name=f"demo-{role}", drive=step), progress)
+        paths = synthesise(
+            SynthRequest(
+                out=out / f"{role}-recording",
+                formats=("kitti",),
+                length_m=length_m,
+                seed=seed,
+                keyframes_only=True,
+                name=f"demo-{role}",
+                drive=step,
+            ),
+            progress,
+        )
     map_path = write_map(build_map([paths["hmi_csv"]], spacing_m=2.0), out / f"{role}-map.geojson")
     with stage_bars(f"ingest {role}") as progress:
         res = ingest_recording(paths["kitti"], out / f"{role}-shards", load_map(map_path), IngestOptions(), progress)
-    console.print(f"{step}. {role}: {length_m:.0f} m synthetic drive (seed {seed}, ray-cast HDL-64E) + its clicks → "
-                  f"{map_path.name} → {res.samples} samples with LiDAR BEV in {res.store.parent}")
+    console.print(
+        f"{step}. {role}: {length_m:.0f} m synthetic drive (seed {seed}, ray-cast HDL-64E) + its clicks → "
+        f"{map_path.name} → {res.samples} samples with LiDAR BEV in {res.store.parent}"
+    )
     return res.store.parent
 
 
@@ -117,5 +150,11 @@ def _verdict(reports: list[dict], seconds: float) -> None:
     console.print(t)
     beats = all(learned["metrics"]["FDE"] < b["metrics"]["FDE"] for b in baselines)
     margin = min(b["metrics"]["FDE"] for b in baselines) / max(learned["metrics"]["FDE"], 1e-9)
-    console.print(("[bold green]the trained model beats both baselines" if beats else "[bold red]the trained model does NOT beat both baselines")
-                  + f"[/] (best baseline FDE / model FDE = {margin:.2f}); demo took {seconds / 60:.1f} min")
+    console.print(
+        (
+            "[bold green]the trained model beats both baselines"
+            if beats
+            else "[bold red]the trained model does NOT beat both baselines"
+        )
+        + f"[/] (best baseline FDE / model FDE = {margin:.2f}); demo took {seconds / 60:.1f} min"
+    )

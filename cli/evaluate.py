@@ -20,7 +20,6 @@ from topotraj.toolkit.shards.store import ShardStore
 from ._common import console, fail, user_errors
 from .progress import make_progress
 
-
 MAX_OFFSET_M = 50.0
 """Largest route offset accepted: the BEV spans ±32 m sideways, so a larger shift puts the route off the grid."""
 MAX_REPEATS = 100
@@ -60,11 +59,15 @@ def comparison_table(title: str, reports: list[dict]) -> Table:
     offsets = [lv["offset_m"] for lv in reports[0]["perturbation"]]
     for off in offsets:
         rows = [(r["label"], next(lv for lv in r["perturbation"] if lv["offset_m"] == off)) for r in reports]
-        best = {k: (max if k.startswith("HitRate") else min)(lv["mean"].get(k, float("nan")) for _, lv in rows
-                                                              if k in lv["mean"]) for k in keys}
+        best = {
+            k: (max if k.startswith("HitRate") else min)(lv["mean"].get(k, float("nan")) for _, lv in rows if k in lv["mean"])
+            for k in keys
+        }
         for label, lv in rows:
-            cells = [("[bold]" if lv["mean"].get(k) == best[k] and len(rows) > 1 else "") + _cell(lv, k) if k in lv["mean"] else ""
-                     for k in keys]
+            cells = [
+                ("[bold]" if lv["mean"].get(k) == best[k] and len(rows) > 1 else "") + _cell(lv, k) if k in lv["mean"] else ""
+                for k in keys
+            ]
             t.add_row(_level_name(lv), label, *cells)
     return t
 
@@ -80,20 +83,52 @@ def _cell(lv: dict, key: str) -> str:
 
 @user_errors
 def eval_command(
-    model: List[str] = typer.Option(..., "--model", help=f"Predictor: {' | '.join(NONLEARNED)}, or a run folder / checkpoint of topotraj train. Repeat to compare several."),
+    model: List[str] = typer.Option(
+        ...,
+        "--model",
+        help=f"Predictor: {' | '.join(NONLEARNED)}, or a run folder / checkpoint of topotraj train. Repeat to compare several.",
+    ),
     data: Path = typer.Option(..., "--data", help="A store or the output folder of topotraj ingest."),
-    split: Optional[List[str]] = typer.Option(None, "--split", help="Only these recordings (store names); repeatable or comma-separated."),
-    perturb: str = typer.Option("0", "--perturb", help="Route offsets in metres, comma-separated; each draws a lateral shift uniform in ±offset per sample."),
+    split: Optional[List[str]] = typer.Option(
+        None, "--split", help="Only these recordings (store names); repeatable or comma-separated."
+    ),
+    perturb: str = typer.Option(
+        "0",
+        "--perturb",
+        help="Route offsets in metres, comma-separated; each draws a lateral shift uniform in ±offset per sample.",
+    ),
     repeats: int = typer.Option(3, "--repeats", help="Repeats (seeds) of each non-zero offset; mean ± std is reported."),
-    metric: str = typer.Option("paper", "--metric", help="Aligned-distance variant: paper (bit-for-bit the reference) | aligned (corrected)."),
-    perturb_mode: str = typer.Option("lateral", "--perturb-mode", help="lateral: along ego x (reference) | perpendicular: along the route's normal."),
+    metric: str = typer.Option(
+        "paper", "--metric", help="Aligned-distance variant: paper (bit-for-bit the reference) | aligned (corrected)."
+    ),
+    perturb_mode: str = typer.Option(
+        "lateral", "--perturb-mode", help="lateral: along ego x (reference) | perpendicular: along the route's normal."
+    ),
     seed: int = typer.Option(0, "--seed", help="Seed of the route perturbation (and of --select random)."),
-    report: Optional[Path] = typer.Option(None, "--report", help="Write the JSON report here, a per-sample CSV beside it, and the offset plot (PNG) when there is more than one offset."),
-    pictures: Optional[Path] = typer.Option(None, "--pictures", help="Write a picture per chosen sample into this folder (BEV, route, ground truth, every predictor's modes)."),
+    report: Optional[Path] = typer.Option(
+        None,
+        "--report",
+        help="Write the JSON report here, a per-sample CSV beside it, and the offset plot (PNG) when there is more than one offset.",
+    ),
+    pictures: Optional[Path] = typer.Option(
+        None,
+        "--pictures",
+        help="Write a picture per chosen sample into this folder (BEV, route, ground truth, every predictor's modes).",
+    ),
     samples: int = typer.Option(12, "--samples", help="With --pictures: how many samples."),
-    select: str = typer.Option("worst", "--select", help=f"With --pictures: {' | '.join(SELECTIONS)} by the first --model's FDE."),
-    export_mcap: Optional[Path] = typer.Option(None, "--export-mcap", help="Write the predictions at the first offset as an MCAP for Foxglove (one file per recording when there are several)."),
-    with_lidar: bool = typer.Option(False, "--with-lidar", help="With --export-mcap: add each keyframe's LiDAR scan, read from the recording the store was ingested from."),
+    select: str = typer.Option(
+        "worst", "--select", help=f"With --pictures: {' | '.join(SELECTIONS)} by the first --model's FDE."
+    ),
+    export_mcap: Optional[Path] = typer.Option(
+        None,
+        "--export-mcap",
+        help="Write the predictions at the first offset as an MCAP for Foxglove (one file per recording when there are several).",
+    ),
+    with_lidar: bool = typer.Option(
+        False,
+        "--with-lidar",
+        help="With --export-mcap: add each keyframe's LiDAR scan, read from the recording the store was ingested from.",
+    ),
     device: str = typer.Option("cpu", "--device", help="For trained models: cpu | cuda."),
     batch_size: int = typer.Option(64, "--batch-size", help="For trained models: samples per inference batch."),
 ) -> None:
@@ -108,7 +143,9 @@ def eval_command(
         fail(f"--seed must be a non-negative integer (got {seed})")
     for flag, path in (("--report", report), ("--export-mcap", export_mcap)):
         if path is not None and path.is_dir():
-            fail(f"{flag} {path} is a folder; pass a file name, e.g. {path / ('report.json' if flag == '--report' else 'eval.mcap')}")
+            fail(
+                f"{flag} {path} is a folder; pass a file name, e.g. {path / ('report.json' if flag == '--report' else 'eval.mcap')}"
+            )
     if select not in SELECTIONS:
         fail(f"--select must be one of {', '.join(SELECTIONS)} (got {select!r})")
     if samples < 1:
@@ -116,7 +153,9 @@ def eval_command(
     if with_lidar and export_mcap is None:
         fail("--with-lidar adds scans to the MCAP export; pass --export-mcap FILE too")
     names = [n for s in split or [] for n in s.split(",") if n]
-    config = EvalConfig(levels_m=floats(perturb, "--perturb"), repeats=repeats, variant=metric, seed=seed, perturb_mode=perturb_mode)  # type: ignore[arg-type]
+    config = EvalConfig(
+        levels_m=floats(perturb, "--perturb"), repeats=repeats, variant=metric, seed=seed, perturb_mode=perturb_mode
+    )  # type: ignore[arg-type]
     stores = find_eval_stores(data, names or None)
     predictors = [open_predictor(m, device, batch_size) for m in model]
     for p in predictors:  # refuse mismatched stores before any work starts
@@ -142,9 +181,17 @@ def eval_command(
             png = offset_plot(reports, report.with_name(report.stem + "-offsets.png"), f"{data} — metric {metric}")
             console.print(f"offset plot: {png}")
     if pictures:
-        drawn = write_pictures(pictures, stores, [PicturedModel(p.label, results[i], p.learned.overlays if p.learned else None)
-                                                  for i, p in enumerate(predictors)], samples, select, seed)  # type: ignore[arg-type]
-        console.print(f"pictures: {len(drawn) - 1} samples ({select} by {predictors[0].label} FDE) and overview.png in {pictures}")
+        drawn = write_pictures(
+            pictures,
+            stores,
+            [PicturedModel(p.label, results[i], p.learned.overlays if p.learned else None) for i, p in enumerate(predictors)],
+            samples,
+            select,
+            seed,
+        )  # type: ignore[arg-type]
+        console.print(
+            f"pictures: {len(drawn) - 1} samples ({select} by {predictors[0].label} FDE) and overview.png in {pictures}"
+        )
     if export_mcap:
         from topotraj.toolkit.export.recording import export_results
 
@@ -197,14 +244,25 @@ def print_reports(reports: list[dict], metric: str) -> None:
     if len(reports) == 1:
         rep = reports[0]
         for rec in rep["recordings"]:
-            console.print(level_table(f"{rec['name']} — {rec['samples']} samples, {rep['label']}, metric {metric}", rec["perturbation"]))
+            console.print(
+                level_table(f"{rec['name']} — {rec['samples']} samples, {rep['label']}, metric {metric}", rec["perturbation"])
+            )
         if len(rep["recordings"]) > 1:
-            console.print(level_table(f"overall — {rep['samples']} samples, {rep['label']}, metric {metric}", rep["perturbation"]))
+            console.print(
+                level_table(f"overall — {rep['samples']} samples, {rep['label']}, metric {metric}", rep["perturbation"])
+            )
         return
     names = [rec["name"] for rec in reports[0]["recordings"]]
     for j, name in enumerate(names):
-        per = [{**r, "label": r["label"], "metrics": r["recordings"][j]["perturbation"][0]["mean"],
-                "perturbation": r["recordings"][j]["perturbation"]} for r in reports]
+        per = [
+            {
+                **r,
+                "label": r["label"],
+                "metrics": r["recordings"][j]["perturbation"][0]["mean"],
+                "perturbation": r["recordings"][j]["perturbation"],
+            }
+            for r in reports
+        ]
         console.print(comparison_table(f"{name} — {reports[0]['recordings'][j]['samples']} samples, metric {metric}", per))
     if len(names) > 1:
         console.print(comparison_table(f"overall — {reports[0]['samples']} samples, metric {metric}", reports))

@@ -11,13 +11,13 @@ from rich.progress import TaskID
 from rich.table import Table
 
 from topotraj.toolkit.ingest import IngestFailure, IngestOptions, IngestResult, ingest_many
-from topotraj.toolkit.maps.io import load_map
-from topotraj.toolkit.maps.topomap import TopoMap
 from topotraj.toolkit.labels.samples import LabelParams
 from topotraj.toolkit.maps.build import resolve_crs
+from topotraj.toolkit.maps.io import load_map
+from topotraj.toolkit.maps.topomap import TopoMap
 from topotraj.toolkit.relabel import relabel_store
-from topotraj.toolkit.sources import SourceOptions
 from topotraj.toolkit.shards.store import find_stores
+from topotraj.toolkit.sources import SourceOptions
 
 from ._common import console, err_console, fail, user_errors
 from .progress import make_progress, stage_bars
@@ -29,36 +29,64 @@ def _label_params(spacing: float, include_current: bool) -> LabelParams:
 
 @user_errors
 def ingest_command(
-    sources: List[Path] = typer.Argument(..., help="Recordings: KITTI raw drive folders, reference keyframe CSVs, .mcap, .bag, ROS2 bag folders."),
+    sources: List[Path] = typer.Argument(
+        ..., help="Recordings: KITTI raw drive folders, reference keyframe CSVs, .mcap, .bag, ROS2 bag folders."
+    ),
     out: Path = typer.Option(..., "-o", "--out", help="Output folder; one <recording>.zarr store per recording."),
-    map_paths: Optional[List[Path]] = typer.Option(None, "--map", help="Topometric map (build-map output or any click file) to label against: once for all recordings, or once per recording in the same order."),
+    map_paths: Optional[List[Path]] = typer.Option(
+        None,
+        "--map",
+        help="Topometric map (build-map output or any click file) to label against: once for all recordings, or once per recording in the same order.",
+    ),
     overwrite: bool = typer.Option(False, "--overwrite", help="Rebuild stores that are already complete (default: skip them)."),
     keyframe_spacing: float = typer.Option(2.0, "--keyframe-spacing", help="Keep a frame every this many metres of travel."),
-    include_current: bool = typer.Option(True, "--include-current/--exclude-current", help="Ground truth starts at the current keyframe (reference) or at the next one."),
-    no_calib: bool = typer.Option(False, "--no-calib", help="KITTI: ignore calib_imu_to_velo.txt and use the default extrinsics."),
+    include_current: bool = typer.Option(
+        True,
+        "--include-current/--exclude-current",
+        help="Ground truth starts at the current keyframe (reference) or at the next one.",
+    ),
+    no_calib: bool = typer.Option(
+        False, "--no-calib", help="KITTI: ignore calib_imu_to_velo.txt and use the default extrinsics."
+    ),
     sensor_height: float = typer.Option(1.73, "--sensor-height", help="LiDAR height above the ground in metres (z shift)."),
-    lidar_topic: Optional[str] = typer.Option(None, "--lidar-topic", help="MCAP/bag: PointCloud2 topic (default: found by type)."),
+    lidar_topic: Optional[str] = typer.Option(
+        None, "--lidar-topic", help="MCAP/bag: PointCloud2 topic (default: found by type)."
+    ),
     pose_topic: Optional[str] = typer.Option(None, "--pose-topic", help="MCAP/bag: NavSatFix, Odometry or /tf topic for poses."),
     imu_topic: Optional[str] = typer.Option(None, "--imu-topic", help="MCAP/bag: Imu topic for the heading."),
     frame: Optional[str] = typer.Option(None, "--frame", help="MCAP/bag: vehicle frame (tf child), e.g. base_link."),
-    intensity_max: Optional[float] = typer.Option(None, "--intensity-max", help="MCAP/bag: sensor intensity that maps to 1.0 (default per sensor)."),
+    intensity_max: Optional[float] = typer.Option(
+        None, "--intensity-max", help="MCAP/bag: sensor intensity that maps to 1.0 (default per sensor)."
+    ),
     no_lidar: bool = typer.Option(False, "--no-lidar", help="Ingest poses and labels only, skip the LiDAR BEV."),
     workers: int = typer.Option(1, "--workers", help="Recordings ingested in parallel (processes)."),
-    crs: Optional[str] = typer.Option(None, "--crs", help="Projected CRS for the poses, e.g. EPSG:32632 (default: the UTM zone of the data)."),
+    crs: Optional[str] = typer.Option(
+        None, "--crs", help="Projected CRS for the poses, e.g. EPSG:32632 (default: the UTM zone of the data)."
+    ),
 ) -> None:
     """Turn recordings into labelled shard stores (zarr v3)."""
     crs = resolve_crs(crs) if crs else None
     map_paths = map_paths or []
     if len(map_paths) not in (0, 1, len(sources)):
-        fail(f"give --map once (for every recording) or once per recording; got {len(map_paths)} maps for {len(sources)} recordings")
+        fail(
+            f"give --map once (for every recording) or once per recording; got {len(map_paths)} maps for {len(sources)} recordings"
+        )
     loaded: list[TopoMap | None] = [load_map(m) for m in map_paths]
     maps = loaded * len(sources) if len(loaded) == 1 else (loaded or [None] * len(sources))
     options = IngestOptions(
         labels=_label_params(keyframe_spacing, include_current),
         overwrite=overwrite,
         lidar=not no_lidar,
-        source_options=SourceOptions(use_calib=not no_calib, sensor_height_m=sensor_height, crs=crs, lidar_topic=lidar_topic,
-                                     pose_topic=pose_topic, imu_topic=imu_topic, frame=frame, intensity_max=intensity_max),
+        source_options=SourceOptions(
+            use_calib=not no_calib,
+            sensor_height_m=sensor_height,
+            crs=crs,
+            lidar_topic=lidar_topic,
+            pose_topic=pose_topic,
+            imu_topic=imu_topic,
+            frame=frame,
+            intensity_max=intensity_max,
+        ),
     )
     with make_progress() as bars:
         tasks: dict[tuple[str, str], TaskID] = {}
@@ -80,10 +108,16 @@ def ingest_command(
     for r in results:
         s = r.stats
         table.add_row(
-            Path(r.source).name, r.store.name, str(s.get("frames", "")), str(s.get("keyframes", "")), str(r.samples),
+            Path(r.source).name,
+            r.store.name,
+            str(s.get("frames", "")),
+            str(s.get("keyframes", "")),
+            str(r.samples),
             "yes" if s.get("bev") else "",
             f"{s['route_distance_median_m']:.2f}" if "route_distance_median_m" in s else "",
-            "skipped: complete (use --overwrite)" if r.skipped else (f"{s['route_far_matches']} route matches > 5 m" if s.get("route_far_matches") else ""),
+            "skipped: complete (use --overwrite)"
+            if r.skipped
+            else (f"{s['route_far_matches']} route matches > 5 m" if s.get("route_far_matches") else ""),
         )
     console.print(table)
     if failures:
@@ -94,8 +128,12 @@ def ingest_command(
 def label_command(
     data: Path = typer.Argument(..., help="A store or the output folder of topotraj ingest."),
     map_path: Path = typer.Option(..., "--map", help="Topometric map to (re)label against."),
-    keyframe_spacing: Optional[float] = typer.Option(None, "--keyframe-spacing", help="New keyframe spacing in metres (only for stores without LiDAR BEV)."),
-    include_current: Optional[bool] = typer.Option(None, "--include-current/--exclude-current", help="Ground truth starts at the current keyframe or the next one."),
+    keyframe_spacing: Optional[float] = typer.Option(
+        None, "--keyframe-spacing", help="New keyframe spacing in metres (only for stores without LiDAR BEV)."
+    ),
+    include_current: Optional[bool] = typer.Option(
+        None, "--include-current/--exclude-current", help="Ground truth starts at the current keyframe or the next one."
+    ),
 ) -> None:
     """Recompute the labels of existing stores from their stored poses (the recordings are not read)."""
     topomap = load_map(map_path)
@@ -104,5 +142,7 @@ def label_command(
         fail(f"{data} holds no shard stores (*.zarr); run topotraj ingest first")
     for path in stores:
         with stage_bars(path.name) as progress:
-            n = relabel_store(path, topomap, keyframe_spacing_m=keyframe_spacing, include_current=include_current, progress=progress)
+            n = relabel_store(
+                path, topomap, keyframe_spacing_m=keyframe_spacing, include_current=include_current, progress=progress
+            )
         console.print(f"{path.name}: {n} samples labelled against {map_path.name}")

@@ -37,15 +37,24 @@ def inspect_store(path: Path) -> bool:
     t.add_row("schema", f"{a['schema']['name']} v{a['schema']['version']} — " + ("valid" if not problems else "[red]INVALID[/]"))
     t.add_row("source", escape(f"{a['source']['kind']}: {a['source']['path']}"))
     t.add_row("time span", _span(store.read("track/t_ns")))
-    t.add_row("frames / keyframes / samples", f"{stats.get('frames')} / {stats.get('keyframes')} / {len(store) if a.get('labelled') else 'not labelled'}")
+    t.add_row(
+        "frames / keyframes / samples",
+        f"{stats.get('frames')} / {stats.get('keyframes')} / {len(store) if a.get('labelled') else 'not labelled'}",
+    )
     t.add_row("crs, heading", f"{a['crs']}, {a['heading_source']}")
     g = a["grid"]
-    t.add_row("grid", f"x [{g['x_min_m']}, {g['x_max_m']}] y [{g['y_min_m']}, {g['y_max_m']}] z [{g['z_min_m']}, {g['z_max_m']}] m, cell {g['cell_m']} m")
+    t.add_row(
+        "grid",
+        f"x [{g['x_min_m']}, {g['x_max_m']}] y [{g['y_min_m']}, {g['y_max_m']}] z [{g['z_min_m']}, {g['z_max_m']}] m, cell {g['cell_m']} m",
+    )
     if a.get("map"):
         m = a["map"]
         t.add_row("map", escape(f"{m['path']} ({m['vertices']} vertices, {m['crs']}, sha256 {m['sha256'][:12]}…)"))
         if "route_distance_median_m" in stats:
-            t.add_row("route match", f"median {stats['route_distance_median_m']:.2f} m, max {stats['route_distance_max_m']:.2f} m, {stats.get('route_far_matches', 0)} > 5 m")
+            t.add_row(
+                "route match",
+                f"median {stats['route_distance_median_m']:.2f} m, max {stats['route_distance_max_m']:.2f} m, {stats.get('route_far_matches', 0)} > 5 m",
+            )
     t.add_row("LiDAR BEV", "yes" if store.has_bev else "no")
     t.add_row("notes", escape(json.dumps(a["source"].get("notes", {}))))
     t.add_row("tool version", a.get("tool_version", "?"))
@@ -132,17 +141,26 @@ def write_preview(store_path: Path, out: Path, count: int) -> Path:
         k = int(store.array("sample_keyframe")[i]) if labelled else int(i)
         bev = store.array("bev")[k] if store.has_bev else None
         geo = {name: store.array(name)[i] for name in ("route", "route_past", "future", "past")} if labelled else {}
-        panels.append(sample_panel(
-            grid, geo.get("route", empty), geo.get("route_past", empty), geo.get("future", empty), geo.get("past", empty),
-            bev=bev, title=f"{store.name} #{i}",
-        ))
+        panels.append(
+            sample_panel(
+                grid,
+                geo.get("route", empty),
+                geo.get("route_past", empty),
+                geo.get("future", empty),
+                geo.get("past", empty),
+                bev=bev,
+                title=f"{store.name} #{i}",
+            )
+        )
     return write_png(out, mosaic(panels, columns=min(3, len(panels))))
 
 
 @user_errors
 def inspect_command(
     path: Path = typer.Argument(..., help="A shard store (or a folder of them), a map file or a recording."),
-    preview: Optional[Path] = typer.Option(None, "--preview", help="Stores: write a PNG of a few samples (BEV, route blue, ground truth red, past grey)."),
+    preview: Optional[Path] = typer.Option(
+        None, "--preview", help="Stores: write a PNG of a few samples (BEV, route blue, ground truth red, past grey)."
+    ),
     samples: int = typer.Option(6, "--samples", help="How many samples the preview shows."),
 ) -> None:
     """Summarise a store, a map or a recording and validate it against its schema."""

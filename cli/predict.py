@@ -23,14 +23,22 @@ from .progress import make_progress, stage_bars
 
 @user_errors
 def predict_command(
-    source: Path = typer.Argument(..., help="A recording ingest reads (KITTI raw drive, .mcap, .bag, ROS2 bag folder) or a store (*.zarr)."),
+    source: Path = typer.Argument(
+        ..., help="A recording ingest reads (KITTI raw drive, .mcap, .bag, ROS2 bag folder) or a store (*.zarr)."
+    ),
     model: str = typer.Option(..., "--model", help=f"A run folder / checkpoint of topotraj train, or {' | '.join(NONLEARNED)}."),
-    map_path: Optional[Path] = typer.Option(None, "--map", help="Topometric map (build-map output or a click file); for a labelled store its own map is the default."),
+    map_path: Optional[Path] = typer.Option(
+        None, "--map", help="Topometric map (build-map output or a click file); for a labelled store its own map is the default."
+    ),
     out: Path = typer.Option(..., "-o", "--out", help=f"Predictions file: {' | '.join(FORMATS)} by its suffix."),
     export_mcap: Optional[Path] = typer.Option(None, "--export-mcap", help="Also write the predictions as an MCAP for Foxglove."),
     with_lidar: bool = typer.Option(False, "--with-lidar", help="With --export-mcap: add each keyframe's LiDAR scan."),
-    work: Optional[Path] = typer.Option(None, "--work", help="Where a recording's store is ingested (default: beside --out); reused when complete."),
-    lidar_topic: Optional[str] = typer.Option(None, "--lidar-topic", help="MCAP/bag: PointCloud2 topic (default: found by type)."),
+    work: Optional[Path] = typer.Option(
+        None, "--work", help="Where a recording's store is ingested (default: beside --out); reused when complete."
+    ),
+    lidar_topic: Optional[str] = typer.Option(
+        None, "--lidar-topic", help="MCAP/bag: PointCloud2 topic (default: found by type)."
+    ),
     pose_topic: Optional[str] = typer.Option(None, "--pose-topic", help="MCAP/bag: NavSatFix, Odometry or /tf topic for poses."),
     device: str = typer.Option("cpu", "--device", help="For trained models: cpu | cuda."),
     batch_size: int = typer.Option(64, "--batch-size", help="Keyframes per inference batch."),
@@ -52,8 +60,12 @@ def predict_command(
     if is_store:
         store = ShardStore(source)
     else:
-        store = _ingest(source, work or out.with_name(out.stem + "-store"), predictor,
-                        SourceOptions(lidar_topic=lidar_topic, pose_topic=pose_topic))
+        store = _ingest(
+            source,
+            work or out.with_name(out.stem + "-store"),
+            predictor,
+            SourceOptions(lidar_topic=lidar_topic, pose_topic=pose_topic),
+        )
     if predictor.learned is not None:
         predictor.learned.check_store(store)
     exporter = None
@@ -67,8 +79,9 @@ def predict_command(
         with make_progress() as bars:
             task = bars.add_task(f"predict {predictor.label}", total=total)
             on_chunk = (lambda b, p: exporter.write(b, {predictor.name: p})) if exporter else None
-            n = predict_store(store, topomap, predictor.predict, [sink], batch_size, on_chunk,
-                              lambda done, _: bars.update(task, completed=done))
+            n = predict_store(
+                store, topomap, predictor.predict, [sink], batch_size, on_chunk, lambda done, _: bars.update(task, completed=done)
+            )
     except BaseException:
         if exporter is not None:
             exporter.abort()
@@ -93,6 +106,8 @@ def _ingest(source: Path, work: Path, predictor: NamedPredictor, source_options:
     with stage_bars(source.name) as progress:
         res = ingest_recording(source, work, None, options, progress)
     if not ShardStore(res.store).has_bev and predictor.learned is not None:
-        raise StoreError(f"{source} has no LiDAR scans; a trained model needs them (pass --lidar-topic if they are on an unusual topic)")
+        raise StoreError(
+            f"{source} has no LiDAR scans; a trained model needs them (pass --lidar-topic if they are on an unusual topic)"
+        )
     console.print(f"ingested {source.name} → {res.store}" + (" (complete; reused)" if res.skipped else ""))
     return ShardStore(res.store)

@@ -28,7 +28,9 @@ def synth_command(
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder."),
     fmt: str = typer.Option("kitti", "--format", help="kitti | mcap | bag | all (comma-separated also works)."),
     env: str = typer.Option("urban", "--env", help="urban (HDL-64E, streets) | rural (Pandar64, unpaved tracks)."),
-    from_drive: Optional[Path] = typer.Option(None, "--from-drive", help="Lay the world under this recording's real pose track (e.g. a KITTI OXTS drive)."),
+    from_drive: Optional[Path] = typer.Option(
+        None, "--from-drive", help="Lay the world under this recording's real pose track (e.g. a KITTI OXTS drive)."
+    ),
     length_m: float = typer.Option(600.0, "--length-m", help="Length of the generated drive in metres (without --from-drive)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the world, drive, sensor noise and clicks: same seed, same bytes."),
     every: int = typer.Option(1, "--every", help="Synthesise LiDAR only for every k-th frame."),
@@ -48,14 +50,25 @@ def synth_command(
         fail(f"--env {env!r}: choose urban or rural")
     if every < 1:
         fail(f"--every must be at least 1 (got {every})")
-    req = SynthRequest(out=out, formats=formats, env=env, from_drive=from_drive, length_m=length_m, seed=seed,  # type: ignore[arg-type]
-                       every=every, keyframes_only=keyframes, name=name)
+    req = SynthRequest(
+        out=out,
+        formats=formats,
+        env=env,
+        from_drive=from_drive,
+        length_m=length_m,
+        seed=seed,  # type: ignore[arg-type]
+        every=every,
+        keyframes_only=keyframes,
+        name=name,
+    )
     with stage_bars("synth") as progress:
         paths = synthesise(req, progress)
     for key, path in paths.items():
         console.print(f"{key:>8}: {escape(str(path))}")
-    console.print(f"next: topotraj ingest {escape(str(paths.get('kitti') or paths.get('mcap') or paths.get('bag')))} "
-                  f"--map {escape(str(paths['hmi_csv']))} -o shards/")
+    console.print(
+        f"next: topotraj ingest {escape(str(paths.get('kitti') or paths.get('mcap') or paths.get('bag')))} "
+        f"--map {escape(str(paths['hmi_csv']))} -o shards/"
+    )
 
 
 @synth_app.command("kitti-sim")

@@ -19,11 +19,17 @@ from ._common import console, err_console, user_errors
 def train_command(
     data: List[Path] = typer.Option(..., "--data", help="Training stores or folders of stores (repeatable)."),
     out: Path = typer.Option(..., "--out", help="Run folder: config, run.json, log.csv, checkpoints/."),
-    val: Optional[List[Path]] = typer.Option(None, "--val", help="Validation stores or folders (repeatable); best.pt tracks their FDE."),
+    val: Optional[List[Path]] = typer.Option(
+        None, "--val", help="Validation stores or folders (repeatable); best.pt tracks their FDE."
+    ),
     config: str = typer.Option("lite", "--config", help=f"A shipped profile ({' | '.join(PROFILES)}) or a TOML file."),
-    model: Optional[str] = typer.Option(None, "--model", help=f"Model name: {' | '.join(MODEL_NAMES)} (default: the config's, topotraj)."),
+    model: Optional[str] = typer.Option(
+        None, "--model", help=f"Model name: {' | '.join(MODEL_NAMES)} (default: the config's, topotraj)."
+    ),
     epochs: Optional[int] = typer.Option(None, "--epochs", help="Epochs of the schedule (overrides train.epochs)."),
-    until: Optional[int] = typer.Option(None, "--until", help="Stop after this epoch; --resume later continues the same schedule."),
+    until: Optional[int] = typer.Option(
+        None, "--until", help="Stop after this epoch; --resume later continues the same schedule."
+    ),
     seed: Optional[int] = typer.Option(None, "--seed", help="Seed of initialisation, sampling and augmentation (train.seed)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from checkpoints/last.pt."),
     overrides: Optional[List[str]] = typer.Option(None, "--set", help="Override a config value: section.key=value (repeatable)."),
@@ -46,8 +52,17 @@ def train_with_bars(req: TrainRequest) -> TrainResult:
     """``train(req)`` with a progress bar per epoch and a line per finished epoch (rank 0 only)."""
     cfg, out = req.cfg, req.out
     main = int(os.environ.get("RANK", "0")) == 0
-    bars = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-                    TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, transient=False, disable=not main)
+    bars = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err_console,
+        transient=False,
+        disable=not main,
+    )
     task: dict[int, TaskID] = {}
 
     def on_step(epoch: int, done: int, total: int, info: dict[str, float]) -> None:
@@ -57,8 +72,10 @@ def train_with_bars(req: TrainRequest) -> TrainResult:
 
     def on_epoch(epoch: int, row: dict[str, float]) -> None:
         val_txt = "".join(f" · {k[4:]} {row[k]:.3f}" for k in ("val_FDE", "val_minADE_1", "val_HitRate_1") if k in row)
-        bars.console.print(f"epoch {epoch}/{cfg.train.epochs}: loss {row['loss']:.4f}{val_txt} · "
-                           f"{row['samples_per_s']:.0f} samples/s · {row['seconds']:.0f} s")
+        bars.console.print(
+            f"epoch {epoch}/{cfg.train.epochs}: loss {row['loss']:.4f}{val_txt} · "
+            f"{row['samples_per_s']:.0f} samples/s · {row['seconds']:.0f} s"
+        )
 
     def on_note(text: str) -> None:
         bars.console.print(text)
@@ -69,5 +86,7 @@ def train_with_bars(req: TrainRequest) -> TrainResult:
         res = train(req, on_step, on_epoch, on_note)
     if main:
         best = f"best val FDE {res.best_fde:.3f} m" if res.best_fde is not None else "no --val: best.pt = lowest training loss"
-        console.print(f"done: {res.epochs_done} epochs in {out} ({best}); evaluate with: topotraj eval --model {out} --data STORES")
+        console.print(
+            f"done: {res.epochs_done} epochs in {out} ({best}); evaluate with: topotraj eval --model {out} --data STORES"
+        )
     return res

@@ -28,8 +28,17 @@ from topotraj.toolkit.grid import BevGrid
 
 PROFILES = ("paper", "lite")
 
-MODEL_NAMES = ("topotraj", "heatmap-only", "topotraj-t0", "topotraj-t1", "topotraj-t2", "topotraj-t3",
-               "mtp", "multipath", "covernet")
+MODEL_NAMES = (
+    "topotraj",
+    "heatmap-only",
+    "topotraj-t0",
+    "topotraj-t1",
+    "topotraj-t2",
+    "topotraj-t3",
+    "mtp",
+    "multipath",
+    "covernet",
+)
 
 
 @dataclass(frozen=True)
@@ -116,7 +125,7 @@ class Config:
             del d["grid"]
         return _lists(d)
 
-    def with_model(self, name: str) -> "Config":
+    def with_model(self, name: str) -> Config:
         return replace(self, model=replace(self.model, name=name))
 
 
@@ -139,7 +148,9 @@ def _read_toml(path: Path) -> dict:
     try:
         return tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise ConfigError(f"config {path} does not exist; pass a shipped profile ({', '.join(PROFILES)}) or a TOML file") from None
+        raise ConfigError(
+            f"config {path} does not exist; pass a shipped profile ({', '.join(PROFILES)}) or a TOML file"
+        ) from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"config {path} is not valid TOML: {e}") from None
 
@@ -170,7 +181,9 @@ def config_from_dict(doc: dict, where: str) -> Config:
     """Validate ``doc`` against the schema and build the typed config; one line naming the key otherwise."""
     problems = schema_errors("train-config", doc)
     if problems:
-        raise ConfigError(f"{where}: {problems[0].replace('/', '.', 1)}" + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""))
+        raise ConfigError(
+            f"{where}: {problems[0].replace('/', '.', 1)}" + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else "")
+        )
     kwargs: dict[str, Any] = {"profile": doc.get("profile", "custom")}
     for section, cls in _SECTIONS.items():
         values = dict(doc.get(section, {}))
@@ -198,7 +211,9 @@ def check_grid(cfg: Config, grid: BevGrid, where: str) -> None:
         return
     diff = [f"{k} {v:g} (config) vs {d:g} ({where})" for k, v, d in grid.differences(cfg.grid)]
     if diff:
-        raise ConfigError(f"the config's grid does not match {where}: {', '.join(diff)}; ingest with that grid or drop [grid] from the config")
+        raise ConfigError(
+            f"the config's grid does not match {where}: {', '.join(diff)}; ingest with that grid or drop [grid] from the config"
+        )
 
 
 def dumps_toml(doc: dict) -> str:

@@ -85,8 +85,14 @@ class TrajectoryDataset(Dataset):
         past_channel: also draw the past trajectory as ``past_mask`` (a fifth input channel).
     """
 
-    def __init__(self, stores: Sequence[Path | str], augment: Augment = NO_AUGMENT, seed: int = 0, cache_blocks: int = 4,
-                 past_channel: bool = False):
+    def __init__(
+        self,
+        stores: Sequence[Path | str],
+        augment: Augment = NO_AUGMENT,
+        seed: int = 0,
+        cache_blocks: int = 4,
+        past_channel: bool = False,
+    ):
         paths = [p for s in stores for p in find_stores(s)]
         if not paths:
             raise StoreError(f"no shard stores found in {', '.join(map(str, stores))}; run topotraj ingest first")
@@ -184,7 +190,11 @@ class TrajectoryDataset(Dataset):
             small = self._small(s)
             rng = np.random.default_rng([self.seed, self.epoch, int(index)])
             flip = self.augment.flip_p > 0 and rng.random() < self.augment.flip_p
-            offset = float(rng.uniform(-self.augment.route_shift_m, self.augment.route_shift_m)) if self.augment.route_shift_m > 0 else 0.0
+            offset = (
+                float(rng.uniform(-self.augment.route_shift_m, self.augment.route_shift_m))
+                if self.augment.route_shift_m > 0
+                else 0.0
+            )
             future, past = small["future"][row], small["past"][row]
             route, route_past = small["route"][row], small["route_past"][row]
             bev = self._bev_block(s, b)[r]
@@ -205,8 +215,15 @@ class TrajectoryDataset(Dataset):
         return out
 
 
-def draw_inputs(out: dict[str, np.ndarray], j: int, route_past: np.ndarray, route: np.ndarray, past: np.ndarray,
-                grid: BevGrid, params: LabelParams) -> None:
+def draw_inputs(
+    out: dict[str, np.ndarray],
+    j: int,
+    route_past: np.ndarray,
+    route: np.ndarray,
+    past: np.ndarray,
+    grid: BevGrid,
+    params: LabelParams,
+) -> None:
     """Row ``j`` of the drawn input channels of a batch: ``route_mask`` from the (possibly shifted)
     route and, when ``out`` has one, ``past_mask`` from the past keyframes (oldest first, ending at
     the vehicle). The one input builder for training, evaluation and prediction."""
@@ -215,8 +232,15 @@ def draw_inputs(out: dict[str, np.ndarray], j: int, route_past: np.ndarray, rout
         route_mask(past, np.zeros((1, 2)), grid, params.road_width_m, out=out["past_mask"][j])
 
 
-def input_batch(bev: np.ndarray, route_past: np.ndarray, route: np.ndarray, past: np.ndarray, grid: BevGrid,
-                params: LabelParams, past_channel: bool = False) -> dict[str, np.ndarray]:
+def input_batch(
+    bev: np.ndarray,
+    route_past: np.ndarray,
+    route: np.ndarray,
+    past: np.ndarray,
+    grid: BevGrid,
+    params: LabelParams,
+    past_channel: bool = False,
+) -> dict[str, np.ndarray]:
     """Model inputs for N samples outside training (no augmentation): ``bev`` uint8 (N, 3, H, W) as
     stored, the route halves (N, R, 2) and past (N, P, 2) in ego metres → the arrays
     :func:`to_model_input` takes."""
@@ -273,7 +297,11 @@ class BlockShuffleSampler(Sampler[int]):
             a, e = int(self.dataset.offsets[s]), int(self.dataset.offsets[s + 1])
             for b in range(a, e, SAMPLES_PER_SHARD):
                 blocks.append(np.arange(b, min(b + SAMPLES_PER_SHARD, e)))
-        return np.concatenate([rng.permutation(blocks[k]) for k in rng.permutation(len(blocks))]) if blocks else np.zeros(0, np.int64)
+        return (
+            np.concatenate([rng.permutation(blocks[k]) for k in rng.permutation(len(blocks))])
+            if blocks
+            else np.zeros(0, np.int64)
+        )
 
     def __iter__(self) -> Iterator[int]:
         order = self.epoch_order()

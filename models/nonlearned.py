@@ -57,9 +57,7 @@ def project_onto_polyline(poly: np.ndarray, point: np.ndarray) -> float:
     return float(seg[:i].sum() + t[i] * seg[i])
 
 
-def follow_route(
-    route_past: np.ndarray, route: np.ndarray, spacing: WaypointSpacing = WaypointSpacing()
-) -> Prediction:
+def follow_route(route_past: np.ndarray, route: np.ndarray, spacing: WaypointSpacing = WaypointSpacing()) -> Prediction:
     """Follow the local route: from the point of the route nearest the vehicle, waypoints every
     ``step_m`` along it (what the map alone gives, with no LiDAR and no learning).
 

@@ -54,7 +54,9 @@ def load_model(path: Path | str, device: str | torch.device = "cpu") -> LoadedMo
     try:
         model.load_state_dict(state["model"])
     except RuntimeError as e:
-        raise StoreError(f"{ckpt_path}: the weights do not fit model {cfg.model.name} as configured ({str(e).splitlines()[0][:160]})") from None
+        raise StoreError(
+            f"{ckpt_path}: the weights do not fit model {cfg.model.name} as configured ({str(e).splitlines()[0][:160]})"
+        ) from None
     model.to(device).eval()
     return LoadedModel(model, cfg, grid, params, ckpt_path, int(state.get("epoch", 0)))
 
@@ -69,9 +71,18 @@ class LearnedPredictor:
         progress: ``progress(done, total)`` after each chunk.
     """
 
-    def __init__(self, model: nn.Module, grid: BevGrid, params: LabelParams, device: str | torch.device = "cpu",
-                 batch_size: int = 64, past_channel: bool = False, amp_dtype: torch.dtype | None = None,
-                 progress: Callable[[int, int], None] | None = None, channels_last: bool = False):
+    def __init__(
+        self,
+        model: nn.Module,
+        grid: BevGrid,
+        params: LabelParams,
+        device: str | torch.device = "cpu",
+        batch_size: int = 64,
+        past_channel: bool = False,
+        amp_dtype: torch.dtype | None = None,
+        progress: Callable[[int, int], None] | None = None,
+        channels_last: bool = False,
+    ):
         self.model, self.grid, self.params = model, grid, params
         self.device = torch.device(device)
         self.channels_last = channels_last
@@ -80,12 +91,25 @@ class LearnedPredictor:
         self.batch_size, self.past_channel, self.amp_dtype, self.progress = batch_size, past_channel, amp_dtype, progress
 
     @classmethod
-    def from_loaded(cls, loaded: LoadedModel, device: str | torch.device = "cpu", batch_size: int = 64,
-                    progress: Callable[[int, int], None] | None = None) -> "LearnedPredictor":
+    def from_loaded(
+        cls,
+        loaded: LoadedModel,
+        device: str | torch.device = "cpu",
+        batch_size: int = 64,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> LearnedPredictor:
         mode = loaded.cfg.train.channels_last
         channels_last = mode == "on" or (mode == "auto" and torch.device(device).type == "cuda")
-        return cls(loaded.model, loaded.grid, loaded.params, device, batch_size, loaded.cfg.model.past_channel,
-                   progress=progress, channels_last=channels_last)
+        return cls(
+            loaded.model,
+            loaded.grid,
+            loaded.params,
+            device,
+            batch_size,
+            loaded.cfg.model.past_channel,
+            progress=progress,
+            channels_last=channels_last,
+        )
 
     def check_store(self, store: ShardStore) -> None:
         check_grid(self.grid.to_dict(), BevGrid.from_dict(store.attrs["grid"]), str(store.path))
@@ -113,7 +137,9 @@ class LearnedPredictor:
         if batch.store is None or batch.keyframe is None:
             raise ValueError("a learned predictor reads the BEV: the EvalBatch needs its store and keyframe rows")
         bev = read_bev_rows(batch.store, batch.keyframe[rows])
-        return input_batch(bev, batch.route_past[rows], batch.route[rows], batch.past[rows], self.grid, self.params, self.past_channel)
+        return input_batch(
+            bev, batch.route_past[rows], batch.route[rows], batch.past[rows], self.grid, self.params, self.past_channel
+        )
 
     def __call__(self, batch: EvalBatch) -> Prediction:
         if batch.store is None:
@@ -182,7 +208,9 @@ def open_predictor(spec: str, device: str = "cpu", batch_size: int = 64) -> Name
     if spec in NONLEARNED:
         return NamedPredictor(spec, spec, lambda b: predict(spec, b.past, b.route_past, b.route))
     if not Path(spec).exists():
-        raise StoreError(f"--model {spec!r} is neither a predictor ({', '.join(NONLEARNED)}) nor an existing run folder or checkpoint")
+        raise StoreError(
+            f"--model {spec!r} is neither a predictor ({', '.join(NONLEARNED)}) nor an existing run folder or checkpoint"
+        )
     loaded = load_model(spec, device)
     learned = LearnedPredictor.from_loaded(loaded, device, batch_size)
     return NamedPredictor(loaded.name, f"{loaded.name} ({spec})", learned, run_info(loaded, device), learned)
@@ -201,8 +229,14 @@ def run_info(loaded: LoadedModel, device: str) -> dict:
     meta = json.loads(run_json.read_text()) if run_json.exists() else {}
     config = loaded.cfg.to_dict()
     return {
-        "run_dir": str(run_dir), "checkpoint": str(loaded.checkpoint), "checkpoint_sha256": sha256_file(loaded.checkpoint),
-        "epoch": loaded.epoch, "model": loaded.name, "profile": loaded.cfg.profile, "config": config,
+        "run_dir": str(run_dir),
+        "checkpoint": str(loaded.checkpoint),
+        "checkpoint_sha256": sha256_file(loaded.checkpoint),
+        "epoch": loaded.epoch,
+        "model": loaded.name,
+        "profile": loaded.cfg.profile,
+        "config": config,
         "config_sha256": hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest(),
-        "train_stores": meta.get("stores", []), "device": device,
+        "train_stores": meta.get("stores", []),
+        "device": device,
     }

@@ -7,17 +7,17 @@ document against one of them with the ``jsonschema`` package (draft 2020-12).
 from __future__ import annotations
 
 import json
-from functools import lru_cache
+from functools import cache
 from importlib import resources
 
 
-@lru_cache(maxsize=None)
+@cache
 def load(name: str) -> dict:
     """The schema called ``name`` ("map", "shard", "eval-report", …) as a dict."""
     return json.loads(resources.files(__name__).joinpath(f"{name}.schema.json").read_text())
 
 
-@lru_cache(maxsize=None)
+@cache
 def _registry():
     """Every schema of this folder by its ``$id``, so one may ``$ref`` another."""
     from referencing import Registry, Resource

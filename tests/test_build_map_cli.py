@@ -21,9 +21,7 @@ _SUB = ["build-map"] if len(app.registered_commands) + len(app.registered_groups
 
 def topotraj(*args: str) -> subprocess.CompletedProcess:
     """Run the real CLI (the same ``main`` the ``topotraj`` console script calls) in a fresh interpreter."""
-    return subprocess.run(
-        [sys.executable, "-m", "topotraj.cli.app", *_SUB, *args], capture_output=True, text=True, timeout=120
-    )
+    return subprocess.run([sys.executable, "-m", "topotraj.cli.app", *_SUB, *args], capture_output=True, text=True, timeout=120)
 
 
 def test_builds_the_reference_map(tmp_path):

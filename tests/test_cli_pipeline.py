@@ -5,8 +5,8 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import shared_path
+
 from topotraj.schemas import errors as schema_errors
 from topotraj.toolkit.sources.kitti import ODOMETRY_TO_RAW
 
@@ -27,8 +27,9 @@ def test_kitti_acceptance(seq, tmp_path):
     drive = shared_path("kitti-oxts", DRIVES[seq])
     topotraj("build-map", hmi, "-o", tmp_path / "m.geojson")
     topotraj("ingest", drive, "--map", tmp_path / "m.geojson", "-o", tmp_path / "s")
-    out = topotraj("eval", "--model", "const-vel", "--data", tmp_path / "s", "--perturb", "0,1,2,3",
-                   "--report", tmp_path / "r.json").stdout
+    out = topotraj(
+        "eval", "--model", "const-vel", "--data", tmp_path / "s", "--perturb", "0,1,2,3", "--report", tmp_path / "r.json"
+    ).stdout
     assert "FDE" in out and "±3 ×3" in out
     report = json.loads((tmp_path / "r.json").read_text())
     assert schema_errors("eval-report", report) == []
@@ -61,8 +62,9 @@ def test_demo_runs_end_to_end_at_a_reduced_size(tmp_path):
     """The demo path — synth two drives, build-map, ingest, train lite, eval, pictures, plot, MCAP —
     on short drives and one epoch (the full default is measured in README, not here)."""
     demo = tmp_path / "demo"
-    out = topotraj("demo", "--out", demo, "--length-m", "160", "--test-length-m", "120", "--epochs", "1",
-                   "--pictures", "2").stdout
+    out = topotraj(
+        "demo", "--out", demo, "--length-m", "160", "--test-length-m", "120", "--epochs", "1", "--pictures", "2"
+    ).stdout
     for model in ("topotraj", "const-vel", "route"):
         rep = json.loads((demo / f"report-{model}.json").read_text())
         assert schema_errors("eval-report", rep) == [] and rep["samples"] > 20

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 import torch
+from conftest import make_lidar_drive
 from torch.utils.data import DataLoader
 
-from conftest import make_lidar_drive
 from topotraj.models.data import Augment, BlockShuffleSampler, TrajectoryDataset, collate, to_model_input
 from topotraj.toolkit.errors import StoreError
 from topotraj.toolkit.ingest import IngestOptions, ingest_recording, load_map

@@ -140,7 +140,10 @@ def test_file_reads_back_and_every_message_validates(exported):
         raw = base64.b64decode(d["data"])
         assert d["point_stride"] == 16 and len(raw) == len(fr.points) * 16
         assert [(f["name"], f["offset"], f["type"]) for f in d["fields"]] == [
-            ("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("intensity", 12, 7)
+            ("x", 0, 7),
+            ("y", 4, 7),
+            ("z", 8, 7),
+            ("intensity", 12, 7),
         ]
         got = np.frombuffer(raw, "<f4").reshape(-1, 4)
         want = np.column_stack([fr.points[:, 1], -fr.points[:, 0], fr.points[:, 2], fr.points[:, 3]])
@@ -194,9 +197,7 @@ def test_modes_and_probabilities_round_trip(exported):
             modes, probs = fr.predictions[model]
             (entity,) = d["entities"]
             assert entity["id"] == "prediction"
-            assert {kv["key"]: kv["value"] for kv in entity["metadata"]} == {
-                "model": model, "label": fr.label, "modes": str(k)
-            }
+            assert {kv["key"]: kv["value"] for kv in entity["metadata"]} == {"model": model, "label": fr.label, "modes": str(k)}
             assert len(entity["lines"]) == len(entity["texts"]) == k
             assert [t["text"] for t in entity["texts"]] == [f"{p:.2f}" for p in probs]
             for line, text, mode, p in zip(entity["lines"], entity["texts"], modes, probs):

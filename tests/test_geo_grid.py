@@ -6,8 +6,17 @@ from pyproj import Geod
 
 from topotraj.toolkit.errors import ConfigError, MapError
 from topotraj.toolkit.geo import (
-    densify, ego_to_world, interpolate_at, meridian_convergence, resample, track_heading, utm_crs_for,
-    utm_epsg_for, utm_to_wgs84, wgs84_to_utm, world_to_ego,
+    densify,
+    ego_to_world,
+    interpolate_at,
+    meridian_convergence,
+    resample,
+    track_heading,
+    utm_crs_for,
+    utm_epsg_for,
+    utm_to_wgs84,
+    wgs84_to_utm,
+    world_to_ego,
 )
 from topotraj.toolkit.grid import PAPER_GRID, BevGrid
 

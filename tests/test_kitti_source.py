@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import shared_path
+
 from topotraj.toolkit.errors import InputFormatError, SourceError
 from topotraj.toolkit.labels.keyframes import select_keyframes
 from topotraj.toolkit.sources import open_recording

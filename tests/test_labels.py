@@ -7,10 +7,20 @@ from topotraj.toolkit.geo import densify
 from topotraj.toolkit.grid import PAPER_GRID
 from topotraj.toolkit.labels.keyframes import select_keyframes
 from topotraj.toolkit.labels.rasters import (
-    draw_polyline_mask, gaussian_patch, heatmap_sigma, heatmaps, route_mask, thickness_px, trajectory_mask,
+    draw_polyline_mask,
+    gaussian_patch,
+    heatmap_sigma,
+    heatmaps,
+    route_mask,
+    thickness_px,
+    trajectory_mask,
 )
 from topotraj.toolkit.labels.route import (
-    RouteParams, local_route, shift_route_perpendicular, shift_route_x, track_along_route,
+    RouteParams,
+    local_route,
+    shift_route_perpendicular,
+    shift_route_x,
+    track_along_route,
 )
 from topotraj.toolkit.labels.samples import LabelParams, build_labels
 from topotraj.toolkit.track import PoseTrack

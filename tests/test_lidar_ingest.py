@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from conftest import make_lidar_drive, shared_path
+
 from topotraj.toolkit.bev import quantize, rasterize_reference
 from topotraj.toolkit.errors import InputFormatError
 from topotraj.toolkit.grid import PAPER_GRID

@@ -10,8 +10,16 @@ import torch
 
 from topotraj.models.zoo.anchors import greedy_trajectory_set, kmeans_anchors, match_waypoint_convention
 from topotraj.models.zoo.losses import (
-    CoverNetCriterion, MTPCriterion, TopoTrajCriterion, covernet_label, endpoint_angles_deg, heatmap_mse,
-    mtp_best_mode, nearest_anchor, road_bce, waypoint_mse,
+    CoverNetCriterion,
+    MTPCriterion,
+    TopoTrajCriterion,
+    covernet_label,
+    endpoint_angles_deg,
+    heatmap_mse,
+    mtp_best_mode,
+    nearest_anchor,
+    road_bce,
+    waypoint_mse,
 )
 from topotraj.toolkit.eval.metrics import aligned_distance
 
@@ -32,8 +40,9 @@ def test_simple_losses_match_direct_formulas():
     logits, mask = torch.randn(2, 1, 5, 6, generator=g), (torch.rand(2, 5, 6, generator=g) > 0.5).to(torch.uint8)
     p, y = torch.sigmoid(logits[:, 0]), mask.float()
     assert torch.isclose(road_bce(logits, mask), -(y * torch.log(p) + (1 - y) * torch.log(1 - p)).mean(), atol=1e-6)
-    terms = TopoTrajCriterion()({"uv": uv, "heatmap": heat, "road_logits": logits},
-                                {"target_uv": tuv, "heatmap": target, "traj_mask": mask})
+    terms = TopoTrajCriterion()(
+        {"uv": uv, "heatmap": heat, "road_logits": logits}, {"target_uv": tuv, "heatmap": target, "traj_mask": mask}
+    )
     assert set(terms) == {"heatmap", "waypoint", "road", "total"}
     assert torch.isclose(terms["total"], terms["heatmap"] + terms["waypoint"] + terms["road"])
     # an ablation without road seg and heatmaps has only the waypoint term
@@ -84,7 +93,9 @@ def test_multipath_gmm_uses_the_nearest_anchor_and_a_gaussian_nll():
     traj = anchors[None].clone()
     ls = torch.full((1, 3, 10, 2), 0.5)
     out = {"traj": traj, "logits": torch.zeros(1, 3), "road_logits": torch.zeros(1, 1, 2, 2), "log_sigma": ls}
-    terms = MTPCriterion(assign="anchor", nll=True, anchors=anchors)(out, {"future": gt, "traj_mask": torch.zeros(1, 2, 2, dtype=torch.uint8)})
+    terms = MTPCriterion(assign="anchor", nll=True, anchors=anchors)(
+        out, {"future": gt, "traj_mask": torch.zeros(1, 2, 2, dtype=torch.uint8)}
+    )
     r = gt[0] - anchors[2]
     assert torch.isclose(terms["regression"], (0.5 * (r / math.exp(0.5)) ** 2 + 0.5).mean())
     assert torch.isclose(terms["classification"], torch.tensor(math.log(3.0)))
@@ -98,8 +109,10 @@ def test_covernet_label_is_the_member_nearest_in_mean_point_angle():
     assert label.item() == 1
     crit = CoverNetCriterion(torch.tensor(members, dtype=torch.float32))
     logits = torch.tensor([[0.0, 1.0, 0.0]])
-    terms = crit({"logits": logits, "road_logits": torch.zeros(1, 1, 2, 2)},
-                 {"future": torch.tensor(gt[None], dtype=torch.float32), "traj_mask": torch.zeros(1, 2, 2, dtype=torch.uint8)})
+    terms = crit(
+        {"logits": logits, "road_logits": torch.zeros(1, 1, 2, 2)},
+        {"future": torch.tensor(gt[None], dtype=torch.float32), "traj_mask": torch.zeros(1, 2, 2, dtype=torch.uint8)},
+    )
     assert torch.isclose(terms["classification"], -torch.log_softmax(logits, -1)[0, 1])
 
 

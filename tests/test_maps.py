@@ -56,8 +56,11 @@ def assert_follows(m, latlon: np.ndarray, spacing_m: float) -> None:
         for p in m.xy[idx[k] : idx[k + 1] + 1]:
             cross = (b - a)[0] * (p - a)[1] - (b - a)[1] * (p - a)[0]
             assert abs(cross) / np.hypot(*(b - a)) < 1e-6
-    np.testing.assert_allclose(m.latlon, np.stack(Transformer.from_crs(m.crs, "EPSG:4326", always_xy=True)
-                                                 .transform(m.xy[:, 0], m.xy[:, 1])[::-1], axis=1), atol=1e-10)
+    np.testing.assert_allclose(
+        m.latlon,
+        np.stack(Transformer.from_crs(m.crs, "EPSG:4326", always_xy=True).transform(m.xy[:, 0], m.xy[:, 1])[::-1], axis=1),
+        atol=1e-10,
+    )
 
 
 # -- writers: the same route in every format ----------------------------------------------------------------
@@ -95,8 +98,9 @@ def write_geojson_line(d: Path, pts=ROUTE) -> Path:
     p = d / "route.geojson"
     geom = {"type": "LineString", "coordinates": [[lon, lat, 115.0] for lat, lon in _rows(pts)]}
     marker = {"type": "Feature", "properties": {"name": "start"}, "geometry": {"type": "Point", "coordinates": [0, 0]}}
-    p.write_text(json.dumps({"type": "FeatureCollection", "features": [
-        {"type": "Feature", "properties": {}, "geometry": geom}, marker]}))
+    p.write_text(
+        json.dumps({"type": "FeatureCollection", "features": [{"type": "Feature", "properties": {}, "geometry": geom}, marker]})
+    )
     return p
 
 
@@ -110,32 +114,41 @@ def write_geojson_multiline(d: Path, pts=ROUTE) -> Path:
 
 def write_geojson_points(d: Path, pts=ROUTE) -> Path:
     p = d / "clicks.geojson"
-    feats = [{"type": "Feature", "properties": {"i": i}, "geometry": {"type": "Point", "coordinates": [lon, lat]}}
-             for i, (lat, lon) in enumerate(_rows(pts))]
+    feats = [
+        {"type": "Feature", "properties": {"i": i}, "geometry": {"type": "Point", "coordinates": [lon, lat]}}
+        for i, (lat, lon) in enumerate(_rows(pts))
+    ]
     p.write_text(json.dumps({"type": "FeatureCollection", "features": feats}))
     return p
 
 
 def _kml_doc(body: str) -> str:
-    return ('<?xml version="1.0" encoding="UTF-8"?>\n<kml xmlns="http://www.opengis.net/kml/2.2" '
-            'xmlns:gx="http://www.google.com/kml/ext/2.2"><Document><name>My Map</name><Folder>'
-            f"{body}</Folder></Document></kml>")
+    return (
+        '<?xml version="1.0" encoding="UTF-8"?>\n<kml xmlns="http://www.opengis.net/kml/2.2" '
+        'xmlns:gx="http://www.google.com/kml/ext/2.2"><Document><name>My Map</name><Folder>'
+        f"{body}</Folder></Document></kml>"
+    )
 
 
 def write_kml_line(d: Path, pts=ROUTE) -> Path:
     p = d / "route.kml"
     coords = "\n".join(f"  {lon!r},{lat!r},0" for lat, lon in _rows(pts))
-    start = (f"<Placemark><name>start</name><Point><coordinates>{pts[0][1]},{pts[0][0]},0</coordinates></Point>"
-             "</Placemark>")
-    p.write_text(_kml_doc(f"{start}<Placemark><name>Route</name><LineString><tessellate>1</tessellate>"
-                          f"<coordinates>\n{coords}\n</coordinates></LineString></Placemark>"))
+    start = f"<Placemark><name>start</name><Point><coordinates>{pts[0][1]},{pts[0][0]},0</coordinates></Point></Placemark>"
+    p.write_text(
+        _kml_doc(
+            f"{start}<Placemark><name>Route</name><LineString><tessellate>1</tessellate>"
+            f"<coordinates>\n{coords}\n</coordinates></LineString></Placemark>"
+        )
+    )
     return p
 
 
 def write_kml_points(d: Path, pts=ROUTE) -> Path:
     p = d / "clicks.kml"
-    marks = "".join(f"<Placemark><name>{i}</name><Point><coordinates>{lon!r},{lat!r}</coordinates></Point></Placemark>"
-                    for i, (lat, lon) in enumerate(_rows(pts)))
+    marks = "".join(
+        f"<Placemark><name>{i}</name><Point><coordinates>{lon!r},{lat!r}</coordinates></Point></Placemark>"
+        for i, (lat, lon) in enumerate(_rows(pts))
+    )
     p.write_text(_kml_doc(marks))
     return p
 
@@ -150,8 +163,7 @@ def write_kmz(d: Path, pts=ROUTE) -> Path:
 
 
 def _gpx(body: str) -> str:
-    return ('<?xml version="1.0"?>\n<gpx version="1.1" creator="test" xmlns="http://www.topografix.com/GPX/1/1">'
-            f"{body}</gpx>")
+    return f'<?xml version="1.0"?>\n<gpx version="1.1" creator="test" xmlns="http://www.topografix.com/GPX/1/1">{body}</gpx>'
 
 
 def write_gpx_track(d: Path, pts=ROUTE) -> Path:
@@ -184,22 +196,32 @@ def write_osm_chain(d: Path, pts=ROUTE) -> Path:
     nodes = "".join(f'<node id="{i + 1}" lat="{a!r}" lon="{b!r}" version="1"/>' for i, (a, b) in enumerate(_rows(pts)))
     nodes += '<node id="99" lat="48.9700" lon="8.4700"/><node id="98" lat="48.9701" lon="8.4701"/>'
     nd = lambda ids: "".join(f'<nd ref="{i}"/>' for i in ids)
-    ways = (f'<way id="10">{nd([1, 2, 3, 4])}<tag k="highway" v="residential"/></way>'
-            f'<way id="11">{nd([6, 5, 4])}<tag k="highway" v="service"/></way>'
-            f'<way id="12">{nd([99, 98, 99])}<tag k="building" v="yes"/></way>')
+    ways = (
+        f'<way id="10">{nd([1, 2, 3, 4])}<tag k="highway" v="residential"/></way>'
+        f'<way id="11">{nd([6, 5, 4])}<tag k="highway" v="service"/></way>'
+        f'<way id="12">{nd([99, 98, 99])}<tag k="building" v="yes"/></way>'
+    )
     p.write_text(f'<?xml version="1.0"?><osm version="0.6" generator="test">{nodes}{ways}</osm>')
     return p
 
 
 WRITERS = [
-    write_csv_header, write_csv_plain, write_csv_semicolon, write_csv_hmi,
-    write_geojson_line, write_geojson_multiline, write_geojson_points,
-    write_kml_line, write_kml_points, write_kmz,
-    write_gpx_track, write_gpx_route, write_gpx_waypoints_xml,
+    write_csv_header,
+    write_csv_plain,
+    write_csv_semicolon,
+    write_csv_hmi,
+    write_geojson_line,
+    write_geojson_multiline,
+    write_geojson_points,
+    write_kml_line,
+    write_kml_points,
+    write_kmz,
+    write_gpx_track,
+    write_gpx_route,
+    write_gpx_waypoints_xml,
     write_osm_chain,
 ]
-FORMATS = ["csv", "csv", "csv", "csv-hmi", "geojson", "geojson", "geojson",
-           "kml", "kml", "kmz", "gpx", "gpx", "gpx", "osm"]
+FORMATS = ["csv", "csv", "csv", "csv-hmi", "geojson", "geojson", "geojson", "kml", "kml", "kmz", "gpx", "gpx", "gpx", "osm"]
 
 
 @pytest.mark.parametrize("writer,fmt", list(zip(WRITERS, FORMATS)), ids=[w.__name__[6:] for w in WRITERS])
@@ -208,8 +230,7 @@ def test_every_format_imports_the_same_route(tmp_path, writer, fmt):
     m = build_map([path], spacing_m=2.0)
     assert m.crs == CRS_32N
     assert_follows(m, ROUTE, 2.0)
-    assert m.sources == [{"path": path.name, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
-                          "format": fmt}]
+    assert m.sources == [{"path": path.name, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "format": fmt}]
     # and through the file: write → read is the same map
     out = write_map(m, tmp_path / "out" / "map.geojson")
     back = read_map(out)
@@ -323,8 +344,11 @@ def node_latlon(r: int, c: int) -> tuple[float, float]:
 
 
 def write_grid_osm(d: Path, name: str = "grid.osm") -> Path:
-    nodes = "".join(f'<node id="{node_id(r, c)}" lat="{node_latlon(r, c)[0]!r}" lon="{node_latlon(r, c)[1]!r}"/>'
-                    for r in range(3) for c in range(5))
+    nodes = "".join(
+        f'<node id="{node_id(r, c)}" lat="{node_latlon(r, c)[0]!r}" lon="{node_latlon(r, c)[1]!r}"/>'
+        for r in range(3)
+        for c in range(5)
+    )
     nd = lambda ids: "".join(f'<nd ref="{i}"/>' for i in ids)
     road = '<tag k="highway" v="residential"/>'
     ways = [f'<way id="{1 + r}">{nd([node_id(r, c) for c in range(5)])}{road}</way>' for r in range(3)]
@@ -449,10 +473,12 @@ def test_mixed_utm_zones_suggest_crs(tmp_path):
 
 def test_osm_without_route_between_the_points(tmp_path):
     p = tmp_path / "islands.osm"
-    p.write_text('<osm version="0.6"><node id="1" lat="48.970" lon="8.470"/><node id="2" lat="48.971" lon="8.470"/>'
-                 '<node id="3" lat="48.980" lon="8.480"/><node id="4" lat="48.981" lon="8.480"/>'
-                 '<way id="7"><nd ref="1"/><nd ref="2"/><tag k="highway" v="track"/></way>'
-                 '<way id="8"><nd ref="3"/><nd ref="4"/><tag k="highway" v="track"/></way></osm>')
+    p.write_text(
+        '<osm version="0.6"><node id="1" lat="48.970" lon="8.470"/><node id="2" lat="48.971" lon="8.470"/>'
+        '<node id="3" lat="48.980" lon="8.480"/><node id="4" lat="48.981" lon="8.480"/>'
+        '<way id="7"><nd ref="1"/><nd ref="2"/><tag k="highway" v="track"/></way>'
+        '<way id="8"><nd ref="3"/><nd ref="4"/><tag k="highway" v="track"/></way></osm>'
+    )
     msg = _err(MapError, [p], route_from=(48.970, 8.470), route_to=(48.981, 8.480))
     assert "islands.osm has no route between node 1" in msg and "node 4" in msg
     msg = _err(MapError, [p])  # and the two ways do not chain without from/to

@@ -320,8 +320,10 @@ def test_hausdorff_against_loop_and_scipy(batch: tuple[np.ndarray, np.ndarray, n
         from scipy.spatial.distance import directed_hausdorff
     except ImportError:
         return
-    sp = [[max(directed_hausdorff(pred[b, m], gt[b])[0], directed_hausdorff(gt[b], pred[b, m])[0]) for m in range(3)]
-          for b in range(len(gt))]
+    sp = [
+        [max(directed_hausdorff(pred[b, m], gt[b])[0], directed_hausdorff(gt[b], pred[b, m])[0]) for m in range(3)]
+        for b in range(len(gt))
+    ]
     np.testing.assert_allclose(got, sp, rtol=1e-13)
 
 
@@ -354,11 +356,7 @@ def test_summarise_keys_and_values(batch: tuple[np.ndarray, np.ndarray, np.ndarr
         ["FDE"]
         + [f"{n}_{k}" for k in ks for n in ("minADE", "HitRate")]
         + ["Hausdorff"]
-        + [
-            f"{n}_{k}"
-            for k in ks
-            for n in ("minADE_pointwise", "minFDE_pointwise", "MissRate_endpoint", "MissRate_max")
-        ]
+        + [f"{n}_{k}" for k in ks for n in ("minADE_pointwise", "minFDE_pointwise", "MissRate_endpoint", "MissRate_max")]
     )
     assert list(report) == list(rows) == expected
     assert all(v.shape == (len(gt),) for v in rows.values())
@@ -377,8 +375,16 @@ def test_summarise_keys_and_values(batch: tuple[np.ndarray, np.ndarray, np.ndarr
 def test_summarise_with_fewer_modes(batch: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
     pred, probs, gt = batch
     one = M.summarise(pred[:, 0], None, gt, "paper")  # (B, T, 2): K = 1, no probabilities needed
-    assert list(one) == ["FDE", "minADE_1", "HitRate_1", "Hausdorff", "minADE_pointwise_1", "minFDE_pointwise_1",
-                         "MissRate_endpoint_1", "MissRate_max_1"]
+    assert list(one) == [
+        "FDE",
+        "minADE_1",
+        "HitRate_1",
+        "Hausdorff",
+        "minADE_pointwise_1",
+        "minFDE_pointwise_1",
+        "MissRate_endpoint_1",
+        "MissRate_max_1",
+    ]
     assert one == M.summarise(pred[:, :1], probs[:, :1], gt, "paper")
     two = M.summarise(pred[:, :2], probs[:, :2], gt, "aligned")
     assert "minADE_2" in two and "minADE_3" not in two and "MissRate_max_3" not in two

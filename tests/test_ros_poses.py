@@ -100,8 +100,16 @@ def test_odometry_track_drops_nonfinite_and_uses_its_frames():
 
 def test_tf_chain_track_and_graph_repairs():
     static = static_graph(TfRows.from_rows([(T0, [(T0, "base_link", "velo", 0.8, 0.0, 1.7, 0.0, 0.0, 0.0, 1.0)])]))
-    msgs = [(T0 + k * S, [(0 if k == 0 else T0 + k * S, "map", "base_link", float(k), 0.0, 0.0, *yaw_quat(0.0)),
-                          (T0 + k * S, "base_link", "imu", 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0)]) for k in range(3)]
+    msgs = [
+        (
+            T0 + k * S,
+            [
+                (0 if k == 0 else T0 + k * S, "map", "base_link", float(k), 0.0, 0.0, *yaw_quat(0.0)),
+                (T0 + k * S, "base_link", "imu", 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0),
+            ],
+        )
+        for k in range(3)
+    ]
     graph, notes = dynamic_graph(static, TfRows.from_rows(msgs))
     assert notes == {"tf_zero_stamps": "1 /tf transforms had a zero stamp; their log time is used"}
     assert ("base_link", "imu") in graph.static and ("base_link", "velo") in graph.static

@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import shared_path
-from topotraj.toolkit.geo import meridian_convergence
 from pyproj import Transformer
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from topotraj.toolkit.errors import InputFormatError, SourceError
+from topotraj.toolkit.geo import meridian_convergence
 from topotraj.toolkit.sources.ros import LOCAL_CRS, RosRecording, summarize_recording
 
 TS1 = get_typestore(Stores.ROS1_NOETIC)
@@ -130,9 +130,7 @@ def tf_msg(ts, t_ns, edges):
             ts.types["geometry_msgs/msg/TransformStamped"](
                 header=header(ts, t_ns, p),
                 child_frame_id=c,
-                transform=ts.types["geometry_msgs/msg/Transform"](
-                    translation=vec3(ts, *tr), rotation=quat(ts, q)
-                ),
+                transform=ts.types["geometry_msgs/msg/Transform"](translation=vec3(ts, *tr), rotation=quat(ts, q)),
             )
             for p, c, tr, q in edges
         ]
@@ -149,9 +147,7 @@ def odom(ts, t_ns, parent, child, xyz, q):
     twist = ts.types["geometry_msgs/msg/TwistWithCovariance"](
         twist=ts.types["geometry_msgs/msg/Twist"](linear=vec3(ts), angular=vec3(ts)), covariance=np.zeros(36)
     )
-    return ts.types["nav_msgs/msg/Odometry"](
-        header=header(ts, t_ns, parent), child_frame_id=child, pose=pose, twist=twist
-    )
+    return ts.types["nav_msgs/msg/Odometry"](header=header(ts, t_ns, parent), child_frame_id=child, pose=pose, twist=twist)
 
 
 # -- writers --------------------------------------------------------------------------------------
@@ -217,9 +213,16 @@ def write_mcap_ros1(path: Path, messages, indexed: bool = True) -> Path:
     from mcap.writer import IndexType, Writer
 
     with path.open("wb") as f:
-        kw = {} if indexed else dict(
-            index_types=IndexType.NONE, repeat_channels=False, repeat_schemas=False, use_statistics=False,
-            use_summary_offsets=False,
+        kw = (
+            {}
+            if indexed
+            else dict(
+                index_types=IndexType.NONE,
+                repeat_channels=False,
+                repeat_schemas=False,
+                use_statistics=False,
+                use_summary_offsets=False,
+            )
         )
         w = Writer(f, **kw)
         w.start(profile="ros1", library="topotraj-tests")
@@ -248,9 +251,7 @@ XY = np.cumsum([[0.0, 0.0]] + [[math.cos(YAW[k]), math.sin(YAW[k])] for k in ran
 Q_IMU_VELO = euler_quat(0.0148, 0.002, -0.0008)  # about the real 2011_09_26 imu→velo rotation
 T_IMU_VELO = np.array([0.81, -0.32, 0.80])
 RNG = np.random.default_rng(42)
-VELO = [
-    np.column_stack([RNG.normal(0, 15, (200, 3)), RNG.uniform(0, 1, 200)]).astype(np.float32) for _ in range(N_FRAMES)
-]
+VELO = [np.column_stack([RNG.normal(0, 15, (200, 3)), RNG.uniform(0, 1, 200)]).astype(np.float32) for _ in range(N_FRAMES)]
 VELO[2][5, 0] = np.nan
 VELO[2][9, 2] = np.inf
 VELO[4] = VELO[4][:0]  # an empty scan
@@ -761,8 +762,7 @@ def write_mcap_plain(path: Path, messages, chunk_size: int, compression: str = "
 
     index_types = {"all": IndexType.ALL, "chunk": IndexType.CHUNK}[index]
     with path.open("wb") as f:
-        w = Writer(f, chunk_size=chunk_size, compression=getattr(CompressionType, compression.upper()),
-                   index_types=index_types)
+        w = Writer(f, chunk_size=chunk_size, compression=getattr(CompressionType, compression.upper()), index_types=index_types)
         w.start(profile="ros2", library="topotraj-tests")
         ids, schemas = {}, {}
         for topic, t_log, msg in messages:
@@ -863,8 +863,14 @@ def test_direct_mcap_reading_matches_reading_through_rosbags_and_mcap(chunked_mc
     ros1 = write_mcap_ros1(tmp_path / "ros1.mcap", ros1_mcap_messages())
     lz4 = write_mcap_plain(tmp_path / "lz4.mcap", big_kitti_messages(), 1 << 15, "lz4")
     plain = write_mcap_plain(tmp_path / "none.mcap", big_kitti_messages(shuffle=True), 1 << 15, "none")
-    cases = [(chunked_mcap, {}), (shuffled, {}), (shuffled, {"pose_topic": "/tf"}), (ros1, {}), (lz4, {}),
-             (plain, {"frame": "base_link"})]
+    cases = [
+        (chunked_mcap, {}),
+        (shuffled, {}),
+        (shuffled, {"pose_topic": "/tf"}),
+        (ros1, {}),
+        (lz4, {}),
+        (plain, {"frame": "base_link"}),
+    ]
     direct = [read_everything(p, **kw) for p, kw in cases]
     generic_reading(monkeypatch)
     for (p, kw), got in zip(cases, direct):

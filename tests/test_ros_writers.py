@@ -7,7 +7,13 @@ from topotraj.toolkit.geo import meridian_convergence
 from topotraj.toolkit.sources.ros.reader import RosRecording
 from topotraj.toolkit.synth.plain_drive import drive_along, road_centreline
 from topotraj.toolkit.synth.ros_writers import (
-    GPS_TOPIC, IMU_TOPIC, LIDAR_TOPIC, TF_STATIC_TOPIC, SensorScan, write_bag, write_mcap,
+    GPS_TOPIC,
+    IMU_TOPIC,
+    LIDAR_TOPIC,
+    TF_STATIC_TOPIC,
+    SensorScan,
+    write_bag,
+    write_mcap,
 )
 
 
@@ -16,8 +22,11 @@ def recording():
     rng = np.random.default_rng(4)
     track = drive_along(road_centreline(rng, 120.0), rng)
     scans = [
-        SensorScan(int(t) + 3_000_000, np.c_[rng.uniform(-30, 30, (500, 3)), rng.uniform(0, 1, 500)].astype(np.float32),
-                   (np.arange(500) % 64).astype(np.uint16))
+        SensorScan(
+            int(t) + 3_000_000,
+            np.c_[rng.uniform(-30, 30, (500, 3)), rng.uniform(0, 1, 500)].astype(np.float32),
+            (np.arange(500) % 64).astype(np.uint16),
+        )
         for t in track.t_ns[::2]
     ]
     return track, scans
@@ -38,8 +47,10 @@ def test_mcap_is_indexed_zstd_ros2_and_decodes_with_mcap_ros2(recording, tmp_pat
         assert counts == {LIDAR_TOPIC: len(scans), GPS_TOPIC: len(track), IMU_TOPIC: len(track), TF_STATIC_TOPIC: 1}
         first = next(m for _, ch, _, m in reader.iter_decoded_messages(topics=[LIDAR_TOPIC]))
     assert [f.name for f in first.fields] == ["x", "y", "z", "intensity", "ring"] and first.point_step == 20
-    rec = np.frombuffer(bytes(first.data), np.dtype({"names": ["x", "intensity", "ring"], "formats": ["<f4", "<f4", "<u2"],
-                                                     "offsets": [0, 12, 16], "itemsize": 20}))
+    rec = np.frombuffer(
+        bytes(first.data),
+        np.dtype({"names": ["x", "intensity", "ring"], "formats": ["<f4", "<f4", "<u2"], "offsets": [0, 12, 16], "itemsize": 20}),
+    )
     np.testing.assert_array_equal(rec["x"], scans[0].points[:, 0])
     np.testing.assert_allclose(rec["intensity"], scans[0].points[:, 3] * 255, rtol=1e-6)
     np.testing.assert_array_equal(rec["ring"], scans[0].ring)

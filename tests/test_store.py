@@ -38,6 +38,7 @@ def test_ingest_writes_a_valid_complete_store(drive, tmp_path):
     assert store.attrs["map"]["sha256"] and store.attrs["source"]["files"][0]["sha256"]
     # the stored labels equal the rasters drawn again from the stored geometry
     from topotraj.toolkit.labels.rasters import route_mask
+
     i = n // 2
     np.testing.assert_array_equal(
         store.read("route_mask")[i], route_mask(store.read("route_past")[i], store.read("route")[i], store_grid(store))
@@ -46,6 +47,7 @@ def test_ingest_writes_a_valid_complete_store(drive, tmp_path):
 
 def store_grid(store):
     from topotraj.toolkit.grid import BevGrid
+
     return BevGrid.from_dict(store.attrs["grid"])
 
 
@@ -129,7 +131,9 @@ def test_crs_override_reprojects_track_and_map(drive, tmp_path):
 
     d, clicks = drive
     utm32 = ShardStore(ingest_recording(d, tmp_path / "a", load_map(clicks)).store)
-    utm33 = ShardStore(ingest_recording(d, tmp_path / "b", load_map(clicks), IngestOptions(source_options={"crs": "EPSG:32633"})).store)
+    utm33 = ShardStore(
+        ingest_recording(d, tmp_path / "b", load_map(clicks), IngestOptions(source_options={"crs": "EPSG:32633"})).store
+    )
     assert utm32.attrs["crs"] == "EPSG:32632" and utm33.attrs["crs"] == "EPSG:32633"
     # zone 33 is far from this drive (8.4°E): its scale (≈ 1.004) moves a few near-tie keyframes
     assert abs(len(utm32) - len(utm33)) <= 2

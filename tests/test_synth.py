@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import shared_path
+
 from topotraj.toolkit import synth
 from topotraj.toolkit.geo import arc_length, meridian_convergence
 from topotraj.toolkit.synth.lidar import SensorModel, SensorRig, _rot_zyx
@@ -104,11 +105,18 @@ def test_ground_rings_on_a_flat_plane_match_the_beam_table(rig):
 def test_nothing_is_seen_behind_a_wall():
     world = empty_world()
     # a wall 10 m ahead: 0.3 m thick, 12 m wide, 4 m tall
-    world.boxes = Boxes(np.array([[10.15, 0.0, 2.0]]), np.array([[0.15, 6.0, 2.0]]), np.zeros(1),
-                        np.array([Mat.WALL], np.uint8), np.zeros(1, np.float32), np.zeros(1, bool))
+    world.boxes = Boxes(
+        np.array([[10.15, 0.0, 2.0]]),
+        np.array([[0.15, 6.0, 2.0]]),
+        np.zeros(1),
+        np.array([Mat.WALL], np.uint8),
+        np.zeros(1, np.float32),
+        np.zeros(1, bool),
+    )
     rig = _quiet_rig(synth.KITTI_RIG)
     scan = synth.LidarSimulator(world, rig, SensorModel(random_loss=0.0, signal_ref=1e-9)).render(
-        np.array([0.0, 0.0, 1.73]), LEVEL, seed=2)
+        np.array([0.0, 0.0, 1.73]), LEVEL, seed=2
+    )
     p = scan.points
     az = np.degrees(np.arctan2(p[:, 1], p[:, 0]))
     shadow = (np.abs(az) < 25.0) & (p[:, 2] > -1.73 * 0.9)  # rays into the wall's angular extent, not the floor
@@ -126,10 +134,16 @@ def test_sensor_frame_is_x_forward_y_left_z_up(yaw_deg):
     fwd, left = np.array([np.cos(yaw), np.sin(yaw)]), np.array([-np.sin(yaw), np.cos(yaw)])
     world = empty_world()
     ahead, port = 12.0 * fwd, 8.0 * left
-    world.cylinders = Cylinders(np.array([ahead, port]), np.zeros(2), np.array([2.5, 2.5]), np.array([0.4, 0.4]),
-                                np.array([Mat.PERSON, Mat.BARK], np.uint8))
+    world.cylinders = Cylinders(
+        np.array([ahead, port]),
+        np.zeros(2),
+        np.array([2.5, 2.5]),
+        np.array([0.4, 0.4]),
+        np.array([Mat.PERSON, Mat.BARK], np.uint8),
+    )
     scan = synth.LidarSimulator(world, _quiet_rig(synth.KITTI_RIG)).render(
-        np.array([0.0, 0.0, 1.73]), _rot_zyx(yaw, 0.0, 0.0), seed=3)
+        np.array([0.0, 0.0, 1.73]), _rot_zyx(yaw, 0.0, 0.0), seed=3
+    )
     a = scan.points[scan.material == Mat.PERSON]
     b = scan.points[scan.material == Mat.BARK]
     assert len(a) > 50 and len(b) > 50
@@ -140,7 +154,7 @@ def test_sensor_frame_is_x_forward_y_left_z_up(yaw_deg):
 
 def test_kitti_intensity_is_reflectance_in_0_1_quantised(urban):
     _, drive, world = urban
-    (_, scan), = synth.LidarSimulator(world).render_track(drive.track, np.array([30]))
+    ((_, scan),) = synth.LidarSimulator(world).render_track(drive.track, np.array([30]))
     i = scan.points[:, 3]
     assert i.min() >= 0.0 and i.max() <= 0.99
     np.testing.assert_allclose(i * 100, np.round(i * 100), atol=1e-3)
@@ -171,7 +185,7 @@ def test_pykitti_reads_the_written_drive_with_our_poses(tmp_path, urban):
     gam = meridian_convergence(track.latlon[:, 0], track.latlon[:, 1], track.crs)
     np.testing.assert_allclose(np.angle(np.exp(1j * (yaw_pk - (track.yaw_rad - gam)))), 0.0, atol=1e-9)
     # the Velodyne scan pykitti reads is the one we rendered
-    (_, scan), = synth.LidarSimulator(world).render_track(track, np.array([40]), states=world.vehicle_states(track))
+    ((_, scan),) = synth.LidarSimulator(world).render_track(track, np.array([40]), states=world.vehicle_states(track))
     np.testing.assert_array_equal(ds.get_velo(1), scan.points)
     # the calibration puts the Velodyne where the rig has it
     lever = np.linalg.inv(ds.calib.T_velo_imu)[:3, 3]
@@ -232,7 +246,7 @@ def test_rural_network_drive_and_scan():
     world = synth.world_from_network(net, drive, seed=2, extent_m=90.0)
     assert world.profile == "rural" and all(r.style.kind == "rural" for r in world.roads)
     assert all(3.0 <= r.style.width_m <= 5.0 and r.style.curb_height_m == 0 for r in world.roads)
-    (_, scan), = synth.LidarSimulator(world, synth.RURAL_RIG).render_track(drive.track, np.array([60]))
+    ((_, scan),) = synth.LidarSimulator(world, synth.RURAL_RIG).render_track(drive.track, np.array([60]))
     assert len(scan.points) > 30_000
     assert np.isin(scan.material, [Mat.GRAVEL, Mat.DIRT, Mat.GRASS, Mat.FIELD]).mean() > 0.4
 

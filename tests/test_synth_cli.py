@@ -5,7 +5,6 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import shared_path
 from test_cli_pipeline import topotraj
 
@@ -61,7 +60,9 @@ def test_bad_synth_flags_are_one_line(tmp_path):
 
 def test_kitti_sim_recipe_on_one_sequence(tmp_path):
     shared = shared_path()
-    topotraj("synth", "kitti-sim", "--out", tmp_path / "k", "--shared", shared, "--sequences", "10", "--every", "8", "--all-frames")
+    topotraj(
+        "synth", "kitti-sim", "--out", tmp_path / "k", "--shared", shared, "--sequences", "10", "--every", "8", "--all-frames"
+    )
     manifest = json.loads((tmp_path / "k" / "kitti-sim.json").read_text())
     (entry,) = manifest["sequences"]
     assert entry["split"] == "test" and entry["map"].endswith("kitti_10_hmi.csv")

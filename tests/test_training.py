@@ -7,13 +7,12 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-
 from conftest import make_lidar_drive
+
 from topotraj.models.config import check_grid, load_config
 from topotraj.models.data import NO_AUGMENT, TrajectoryDataset, collate, to_model_input
 from topotraj.models.training.run import TrainingInterrupted, TrainRequest, train
@@ -52,6 +51,7 @@ def states_equal(a: dict, b: dict) -> bool:
 
 # -- configs ---------------------------------------------------------------------------------------
 
+
 def test_profiles_validate_and_overrides_apply():
     paper, lite = load_config("paper"), load_config("lite")
     assert paper.train.batch_size == 64 and paper.train.epochs == 120 and paper.model.blocks == (3, 6, 6, 3)
@@ -61,12 +61,15 @@ def test_profiles_validate_and_overrides_apply():
     assert schema_errors("train-config", cfg.to_dict()) == []
 
 
-@pytest.mark.parametrize("override, words", [
-    ("model.widht=3", ["model", "widht"]),
-    ("train.epochs=ten", ["train.epochs", "ten"]),
-    ("model.name=resnet", ["model.name", "resnet"]),
-    ("optim.lr=1", ["optim"]),
-])
+@pytest.mark.parametrize(
+    "override, words",
+    [
+        ("model.widht=3", ["model", "widht"]),
+        ("train.epochs=ten", ["train.epochs", "ten"]),
+        ("model.name=resnet", ["model.name", "resnet"]),
+        ("optim.lr=1", ["optim"]),
+    ],
+)
 def test_config_mistakes_are_one_line_naming_the_key(override, words):
     with pytest.raises(ConfigError) as e:
         load_config("lite", [override])
@@ -87,6 +90,7 @@ def test_config_file_and_grid_check(tmp_path):
 
 
 # -- learning --------------------------------------------------------------------------------------
+
 
 def test_lite_overfits_a_few_samples(stores):
     torch.manual_seed(0)
@@ -156,10 +160,33 @@ def test_ctrl_c_saves_and_resume_matches(stores, tmp_path):
 
 def test_two_process_ddp_on_gloo(stores, tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29533",
-                           "-m", "topotraj.cli.app", "train", "--data", stores["train"], "--val", stores["val"],
-                           "--out", tmp_path / "ddp", "--epochs", "1", *sum((["--set", s] for s in FAST), [])],
-                          capture_output=True, text=True, env=env, timeout=300)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc-per-node",
+            "2",
+            "--master-port",
+            "29533",
+            "-m",
+            "topotraj.cli.app",
+            "train",
+            "--data",
+            stores["train"],
+            "--val",
+            stores["val"],
+            "--out",
+            tmp_path / "ddp",
+            "--epochs",
+            "1",
+            *sum((["--set", s] for s in FAST), []),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     run = json.loads((tmp_path / "ddp" / "run.json").read_text())
     assert run["world_size"] == 2
@@ -171,19 +198,34 @@ def test_two_process_ddp_on_gloo(stores, tmp_path):
 
 # -- the CLI, every model --------------------------------------------------------------------------
 
-@pytest.mark.parametrize("name", ["topotraj", "heatmap-only", "topotraj-t0", "topotraj-t1", "topotraj-t2",
-                                  "topotraj-t3", "mtp", "multipath", "covernet"])
+
+@pytest.mark.parametrize(
+    "name",
+    ["topotraj", "heatmap-only", "topotraj-t0", "topotraj-t1", "topotraj-t2", "topotraj-t3", "mtp", "multipath", "covernet"],
+)
 def test_every_model_trains_and_evaluates_through_the_cli(stores, tmp_path, name):
     run = tmp_path / name
     sets = sum((["--set", s] for s in FAST), [])
-    out = topotraj("train", "--data", stores["train"], "--val", stores["val"], "--out", run, "--model", name,
-                   "--epochs", "1", *sets).stdout
+    out = topotraj(
+        "train", "--data", stores["train"], "--val", stores["val"], "--out", run, "--model", name, "--epochs", "1", *sets
+    ).stdout
     assert "done: 1 epochs" in out
     assert (run / "config.toml").exists() and (run / "checkpoints/best.pt").exists()
     header = (run / "log.csv").read_text().splitlines()[0].split(",")
     assert {"epoch", "loss", "val_FDE", "val_minADE_1", "val_HitRate_1", "lr", "samples_per_s", "seconds"} <= set(header)
-    topotraj("eval", "--model", run, "--data", stores["val"].parent, "--perturb", "0,1", "--repeats", "2",
-             "--report", tmp_path / "r.json")
+    topotraj(
+        "eval",
+        "--model",
+        run,
+        "--data",
+        stores["val"].parent,
+        "--perturb",
+        "0,1",
+        "--repeats",
+        "2",
+        "--report",
+        tmp_path / "r.json",
+    )
     rep = json.loads((tmp_path / "r.json").read_text())
     assert schema_errors("eval-report", rep) == []
     assert rep["model"] == name and rep["model_run"]["checkpoint"].endswith("best.pt")
@@ -193,17 +235,34 @@ def test_every_model_trains_and_evaluates_through_the_cli(stores, tmp_path, name
 
 
 def test_covernet_loads_a_trajectory_set_file(stores, tmp_path):
-    members = np.stack([np.stack([np.sin(a) * np.arange(1, 11) * 2.4, np.cos(a) * np.arange(1, 11) * 2.4], -1)
-                        for a in np.linspace(-0.5, 0.5, 7)])
+    members = np.stack(
+        [
+            np.stack([np.sin(a) * np.arange(1, 11) * 2.4, np.cos(a) * np.arange(1, 11) * 2.4], -1)
+            for a in np.linspace(-0.5, 0.5, 7)
+        ]
+    )
     np.save(tmp_path / "set.npy", members)
-    out = topotraj("train", "--data", stores["train"], "--out", tmp_path / "run", "--model", "covernet", "--epochs", "1",
-                   "--set", f"model.covernet_trajset={json.dumps(str(tmp_path / 'set.npy'))}", *sum((["--set", s] for s in FAST), []))
+    out = topotraj(
+        "train",
+        "--data",
+        stores["train"],
+        "--out",
+        tmp_path / "run",
+        "--model",
+        "covernet",
+        "--epochs",
+        "1",
+        "--set",
+        f"model.covernet_trajset={json.dumps(str(tmp_path / 'set.npy'))}",
+        *sum((["--set", s] for s in FAST), []),
+    )
     assert "prepended the vehicle position" in out.stdout + out.stderr
     state = torch.load(tmp_path / "run/checkpoints/last.pt", weights_only=True)
     assert tuple(state["buffers"]["trajset"].shape) == (7, 10, 2)
 
 
 # -- bad input -------------------------------------------------------------------------------------
+
 
 def _one_line_failure(proc, *words):
     assert proc.returncode != 0
@@ -217,22 +276,54 @@ def test_bad_training_input_is_refused_in_one_line(stores, tmp_path):
     (tmp_path / "empty").mkdir()
     _one_line_failure(topotraj("train", "--data", tmp_path / "empty", "--out", tmp_path / "r1", check=False), "no shard stores")
     _one_line_failure(topotraj("train", "--data", stores["unlabelled"], "--out", tmp_path / "r2", check=False), "lacks labels")
-    _one_line_failure(topotraj("train", "--data", stores["train"], "--out", tmp_path / "r3", "--model", "pixor", check=False), "pixor")
-    _one_line_failure(topotraj("train", "--data", stores["train"], "--out", tmp_path / "r4", "--set", "train.lr=fast", check=False), "train.lr")
+    _one_line_failure(
+        topotraj("train", "--data", stores["train"], "--out", tmp_path / "r3", "--model", "pixor", check=False), "pixor"
+    )
+    _one_line_failure(
+        topotraj("train", "--data", stores["train"], "--out", tmp_path / "r4", "--set", "train.lr=fast", check=False), "train.lr"
+    )
     # a folder that holds another run: nothing is overwritten
     run = tmp_path / "run"
     topotraj("train", "--data", stores["train"], "--out", run, "--epochs", "1", *sum((["--set", s] for s in FAST), []))
     before = (run / "checkpoints/last.pt").stat().st_mtime_ns
     _one_line_failure(topotraj("train", "--data", stores["train"], "--out", run, "--epochs", "1", check=False), "--resume")
-    _one_line_failure(topotraj("train", "--data", stores["train"], "--out", run, "--epochs", "3", "--resume",
-                               *sum((["--set", s] for s in FAST), []), check=False), "train.epochs: 1 → 3")
-    _one_line_failure(topotraj("train", "--data", stores["val"], "--out", run, "--epochs", "1", "--resume",
-                               *sum((["--set", s] for s in FAST), []), check=False), "training stores")
+    _one_line_failure(
+        topotraj(
+            "train",
+            "--data",
+            stores["train"],
+            "--out",
+            run,
+            "--epochs",
+            "3",
+            "--resume",
+            *sum((["--set", s] for s in FAST), []),
+            check=False,
+        ),
+        "train.epochs: 1 → 3",
+    )
+    _one_line_failure(
+        topotraj(
+            "train",
+            "--data",
+            stores["val"],
+            "--out",
+            run,
+            "--epochs",
+            "1",
+            "--resume",
+            *sum((["--set", s] for s in FAST), []),
+            check=False,
+        ),
+        "training stores",
+    )
     assert (run / "checkpoints/last.pt").stat().st_mtime_ns == before
     # corrupt and foreign checkpoints
     bad = tmp_path / "bad.pt"
     bad.write_bytes((run / "checkpoints/last.pt").read_bytes()[:5000])
     _one_line_failure(topotraj("eval", "--model", bad, "--data", stores["val"], check=False), "not a readable checkpoint")
     torch.save({"state_dict": {}}, tmp_path / "foreign.pt")
-    _one_line_failure(topotraj("eval", "--model", tmp_path / "foreign.pt", "--data", stores["val"], check=False), "not a topotraj checkpoint")
+    _one_line_failure(
+        topotraj("eval", "--model", tmp_path / "foreign.pt", "--data", stores["val"], check=False), "not a topotraj checkpoint"
+    )
     _one_line_failure(topotraj("eval", "--model", tmp_path / "nothing", "--data", stores["val"], check=False), "neither")

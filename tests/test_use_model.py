@@ -13,16 +13,16 @@ import cv2
 import numpy as np
 import pytest
 import zarr
-
 from conftest import make_lidar_drive, shared_path
 from test_foxglove_export import read_back
+from test_training import FAST, _one_line_failure, topotraj
+
 from topotraj.models.config import load_config
 from topotraj.models.training.run import TrainRequest, train
 from topotraj.schemas import errors as schema_errors
 from topotraj.toolkit.grid import PAPER_GRID, BevGrid
 from topotraj.toolkit.ingest import IngestOptions, ingest_recording, load_map
 from topotraj.toolkit.shards.store import ShardStore
-from test_training import FAST, _one_line_failure, topotraj
 
 
 @pytest.fixture(scope="module")
@@ -47,9 +47,29 @@ def _not_blank(png: Path) -> None:
 
 def test_eval_compares_models_with_pictures_plot_and_mcap(world, tmp_path):
     rep_path, pics, mcap = tmp_path / "cmp.json", tmp_path / "pics", tmp_path / "eval.mcap"
-    out = topotraj("eval", "--model", world["run"], "--model", "const-vel", "--model", "route", "--data", world["test"],
-                   "--perturb", "0,1", "--repeats", "2", "--report", rep_path, "--pictures", pics, "--samples", "3",
-                   "--export-mcap", mcap).stdout
+    out = topotraj(
+        "eval",
+        "--model",
+        world["run"],
+        "--model",
+        "const-vel",
+        "--model",
+        "route",
+        "--data",
+        world["test"],
+        "--perturb",
+        "0,1",
+        "--repeats",
+        "2",
+        "--report",
+        rep_path,
+        "--pictures",
+        pics,
+        "--samples",
+        "3",
+        "--export-mcap",
+        mcap,
+    ).stdout
     assert "const-vel" in out and "route" in out and "topotraj" in out
     doc = json.loads(rep_path.read_text())
     assert schema_errors("eval-comparison", doc) == []
@@ -75,8 +95,15 @@ def test_eval_compares_models_with_pictures_plot_and_mcap(world, tmp_path):
     topics: dict[str, int] = {}
     for _, channel, _, _ in messages:
         topics[channel.topic] = topics.get(channel.topic, 0) + 1
-    for topic in ("/tf", "/topotraj/bev", "/topotraj/route", "/topotraj/ground_truth", "/topotraj/prediction/topotraj",
-                  "/topotraj/prediction/const_vel", "/topotraj/prediction/route"):
+    for topic in (
+        "/tf",
+        "/topotraj/bev",
+        "/topotraj/route",
+        "/topotraj/ground_truth",
+        "/topotraj/prediction/topotraj",
+        "/topotraj/prediction/const_vel",
+        "/topotraj/prediction/route",
+    ):
         assert topics[topic] == samples, (topic, topics)
     t_ns = ShardStore(world["test"]).read("t_ns")
     stamps = [m.log_time for _, c, m, _ in messages if c.topic == "/tf"]
@@ -118,8 +145,19 @@ def test_predict_on_a_store_every_keyframe_each_format(world, tmp_path):
 
 def test_predict_on_a_kitti_raw_drive_with_mcap_and_lidar(world, tmp_path):
     out = tmp_path / "pred.json"
-    topotraj("predict", world["test_drive"], "--model", world["run"], "--map", world["test_clicks"], "-o", out,
-             "--export-mcap", tmp_path / "p.mcap", "--with-lidar")
+    topotraj(
+        "predict",
+        world["test_drive"],
+        "--model",
+        world["run"],
+        "--map",
+        world["test_clicks"],
+        "-o",
+        out,
+        "--export-mcap",
+        tmp_path / "p.mcap",
+        "--with-lidar",
+    )
     doc = json.loads(out.read_text())
     messages, _ = read_back(tmp_path / "p.mcap")
     counts: dict[str, int] = {}
@@ -180,19 +218,27 @@ def test_bad_input_to_predict_and_eval_is_one_line(world, tmp_path):
     empty = tmp_path / "not-a-run"
     empty.mkdir()
     _one_line_failure(topotraj("eval", "--model", empty, "--data", world["test"], check=False), "no checkpoints")
-    _one_line_failure(topotraj("predict", world["test"], "--model", empty, "-o", tmp_path / "p.csv", check=False), "no checkpoints")
-    _one_line_failure(topotraj("predict", world["test_drive"], "--model", world["run"], "-o", tmp_path / "p.csv", check=False), "--map")
+    _one_line_failure(
+        topotraj("predict", world["test"], "--model", empty, "-o", tmp_path / "p.csv", check=False), "no checkpoints"
+    )
+    _one_line_failure(
+        topotraj("predict", world["test_drive"], "--model", world["run"], "-o", tmp_path / "p.csv", check=False), "--map"
+    )
     _one_line_failure(topotraj("predict", world["test"], "--model", world["run"], "-o", tmp_path / "p.txt", check=False), ".zarr")
     _one_line_failure(topotraj("eval", "--model", "route", "--data", world["test"], "--with-lidar", check=False), "--export-mcap")
     # a store on another grid than the model's
     coarse = BevGrid(cell_m=0.32)
-    other = ingest_recording(world["test_drive"], tmp_path / "coarse", load_map(world["test_clicks"]), IngestOptions(grid=coarse)).store
+    other = ingest_recording(
+        world["test_drive"], tmp_path / "coarse", load_map(world["test_clicks"]), IngestOptions(grid=coarse)
+    ).store
     _one_line_failure(topotraj("eval", "--model", world["run"], "--data", other, check=False), "cell_m")
     _one_line_failure(topotraj("predict", other, "--model", world["run"], "-o", tmp_path / "p.csv", check=False), "cell_m")
     # --with-lidar when the recording has moved away
     moved = ingest_recording(world["test_drive"], tmp_path / "moved", load_map(world["test_clicks"])).store
     attrs = zarr.open_group(str(moved), mode="r+")
     attrs.attrs["source"] = {**attrs.attrs["source"], "path": str(tmp_path / "gone")}
-    _one_line_failure(topotraj("eval", "--model", "route", "--data", moved, "--export-mcap", tmp_path / "x.mcap", "--with-lidar",
-                               check=False), "--with-lidar")
+    _one_line_failure(
+        topotraj("eval", "--model", "route", "--data", moved, "--export-mcap", tmp_path / "x.mcap", "--with-lidar", check=False),
+        "--with-lidar",
+    )
     assert not (tmp_path / "x.mcap").exists()

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from topotraj.models.config import load_config
-from topotraj.models.zoo import build_model, count_parameters, fit_buffers, FitData
+from topotraj.models.zoo import FitData, build_model, count_parameters, fit_buffers
 from topotraj.models.zoo.backbone import PixorFPN
 from topotraj.toolkit.errors import ConfigError
 from topotraj.toolkit.grid import BevGrid
@@ -84,14 +84,17 @@ def test_backbone_gives_the_paper_feature_maps(paper):
     assert feats == [(96, 150, 200), (192, 75, 100), (256, 38, 50), (384, 19, 25)]  # SPEC §5
 
 
-@pytest.mark.parametrize("name, parts", [
-    ("topotraj", {}),
-    ("topotraj-t0", {"road": False, "position": False}),
-    ("topotraj-t1", {"road": False}),
-    ("topotraj-t2", {"position": False}),
-    ("topotraj-t3", {"decoder": False}),
-    ("heatmap-only", {"heatmap_only": True}),
-])
+@pytest.mark.parametrize(
+    "name, parts",
+    [
+        ("topotraj", {}),
+        ("topotraj-t0", {"road": False, "position": False}),
+        ("topotraj-t1", {"road": False}),
+        ("topotraj-t2", {"position": False}),
+        ("topotraj-t3", {"decoder": False}),
+        ("heatmap-only", {"heatmap_only": True}),
+    ],
+)
 def test_paper_model_and_ablations(paper, name, parts):
     model, _ = build_model(paper.with_model(name), GRID, PARAMS)
     assert count_parameters(model) == topotraj_formula(**parts)

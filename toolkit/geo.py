@@ -40,15 +40,14 @@ def utm_epsg_for(lat_deg: float, lon_deg: float) -> int:
 
 
 def utm_crs_for(lat_deg: np.ndarray, lon_deg: np.ndarray) -> str:
-    """"EPSG:326zz" for a set of points; all must fall in one zone, else :class:`MapError`."""
+    """ "EPSG:326zz" for a set of points; all must fall in one zone, else :class:`MapError`."""
     lat = np.atleast_1d(np.asarray(lat_deg, dtype=np.float64))
     lon = np.atleast_1d(np.asarray(lon_deg, dtype=np.float64))
     bad = ~((np.abs(lat) <= 90.0) & (np.abs(lon) <= 180.0))
     if bad.any():
         i = int(np.argmax(bad))
         raise MapError(
-            f"point {i} has latitude {lat[i]} / longitude {lon[i]}, outside the valid range; "
-            "are latitude and longitude swapped?"
+            f"point {i} has latitude {lat[i]} / longitude {lon[i]}, outside the valid range; are latitude and longitude swapped?"
         )
     # Zone borders (incl. the Norway/Svalbard exceptions) lie on whole degrees, so one point per
     # 1°×1° cell decides the zone of every point in that cell.

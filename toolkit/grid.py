@@ -125,7 +125,7 @@ class BevGrid:
         return [(k, float(v), mine[k]) for k, v in stated.items() if k in mine and float(v) != mine[k]]
 
     @classmethod
-    def from_dict(cls, d: dict) -> "BevGrid":
+    def from_dict(cls, d: dict) -> BevGrid:
         return cls(**{k: float(d[k]) for k in cls.__dataclass_fields__})
 
 

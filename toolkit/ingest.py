@@ -1,13 +1,13 @@
 """Ingest: one recording (+ optionally a map) → one shard store. Pure orchestration over the stages.
 
-    recording ──sources──▶ pose track ──labels──▶ keyframes, samples ──shards──▶ <name>.zarr
+recording ──sources──▶ pose track ──labels──▶ keyframes, samples ──shards──▶ <name>.zarr
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable, cast
 from pathlib import Path
+from typing import Any, Callable, cast
 
 import numpy as np
 
@@ -25,6 +25,7 @@ from .sources import SourceOptions, open_recording
 from .sources.sync import DEFAULT_MAX_GAP_NS, poses_at
 from .track import PoseTrack
 from .version import TOOL_VERSION
+
 
 @dataclass
 class IngestOptions:
@@ -56,8 +57,14 @@ def _stores_attrs(
         "label_params": options.labels.to_dict(),
         "crs": track.crs,
         "heading_source": track.heading_source,
-        "source": {"path": str(source_path), "name": info.name, "kind": info.kind, "files": info.files, "notes": info.notes,
-                   "options": options.source_options.to_dict()},
+        "source": {
+            "path": str(source_path),
+            "name": info.name,
+            "kind": info.kind,
+            "files": info.files,
+            "notes": info.notes,
+            "options": options.source_options.to_dict(),
+        },
         "map": map_attrs(topomap),
         "labelled": topomap is not None,
         "stats": stats,
@@ -94,10 +101,17 @@ def _resume_key(source_path: Path, options: IngestOptions, topomap: TopoMap | No
     import json
 
     blob = json.dumps(
-        {"source": str(source_path.resolve()), "grid": options.grid.to_dict(), "labels": options.labels.to_dict(),
-         "map": None if topomap is None else topomap.meta.get("sha256"), "src": options.source_options.to_dict(),
-         "lidar": options.lidar, "tool": TOOL_VERSION},
-        sort_keys=True, default=str,
+        {
+            "source": str(source_path.resolve()),
+            "grid": options.grid.to_dict(),
+            "labels": options.labels.to_dict(),
+            "map": None if topomap is None else topomap.meta.get("sha256"),
+            "src": options.source_options.to_dict(),
+            "lidar": options.lidar,
+            "tool": TOOL_VERSION,
+        },
+        sort_keys=True,
+        default=str,
     )
     return hashlib.sha256(blob.encode()).hexdigest()
 
@@ -272,9 +286,7 @@ def ingest_many(
     for s in sources:
         name = open_recording(s, options.source_options).info.name
         if name in names:
-            raise StoreError(
-                f"{names[name]} and {s} would both be stored as {name}.zarr; ingest them into different -o folders"
-            )
+            raise StoreError(f"{names[name]} and {s} would both be stored as {name}.zarr; ingest them into different -o folders")
         names[name] = s
     if workers <= 1 or len(sources) <= 1:
         return [_ingest_one(s, out_dir, m, options, progress) for s, m in zip(sources, maps)]

@@ -60,9 +60,15 @@ class Sink(Protocol):
 def header(store: ShardStore, topomap: TopoMap, model: str, model_run: dict | None) -> dict:
     """What every prediction file says about itself."""
     return {
-        "kind": PREDICTIONS_KIND, "tool_version": TOOL_VERSION, "model": model, "model_run": model_run,
-        "store": str(store.path), "source": store.attrs.get("source", {}), "map": map_attrs(topomap),
-        "crs": store.attrs.get("crs"), "keyframes": int(store.array("keyframes/t_ns").shape[0]),
+        "kind": PREDICTIONS_KIND,
+        "tool_version": TOOL_VERSION,
+        "model": model,
+        "model_run": model_run,
+        "store": str(store.path),
+        "source": store.attrs.get("source", {}),
+        "map": map_attrs(topomap),
+        "crs": store.attrs.get("crs"),
+        "keyframes": int(store.array("keyframes/t_ns").shape[0]),
         "frame": "ego metres of each keyframe: x right, y forward; pose is UTM x, y (m), yaw (rad, 0 = east, CCW)",
     }
 
@@ -90,8 +96,13 @@ class ZarrSink:
         kf, t_ns, pose = _rows(batch)
         if "modes" not in self.group:
             _, m, t, _ = pred.modes.shape
-            for name, dtype, tail in (("keyframe", "int64", ()), ("t_ns", "int64", ()), ("pose", "float64", (3,)),
-                                      ("modes", "float32", (m, t, 2)), ("probs", "float32", (m,))):
+            for name, dtype, tail in (
+                ("keyframe", "int64", ()),
+                ("t_ns", "int64", ()),
+                ("pose", "float64", (3,)),
+                ("modes", "float32", (m, t, 2)),
+                ("probs", "float32", (m,)),
+            ):
                 self.group.create_array(name, shape=(self.count, *tail), dtype=dtype, chunks=(min(1024, self.count), *tail))
         a, b = int(kf[0]), int(kf[-1]) + 1
         for name, value in (("keyframe", kf), ("t_ns", t_ns), ("pose", pose), ("modes", pred.modes), ("probs", pred.probs)):
@@ -124,13 +135,24 @@ class CsvSink:
         kf, t_ns, pose = _rows(batch)
         t = pred.modes.shape[2]
         if not self.wrote_header:
-            self.out.writerow(["keyframe", "t_ns", "utm_x", "utm_y", "yaw_rad", "mode", "prob",
-                               *[f"{c}{i}" for i in range(t) for c in "xy"]])
+            self.out.writerow(
+                ["keyframe", "t_ns", "utm_x", "utm_y", "yaw_rad", "mode", "prob", *[f"{c}{i}" for i in range(t) for c in "xy"]]
+            )
             self.wrote_header = True
         for i in range(len(kf)):
             for k in np.argsort(-pred.probs[i], kind="stable"):
-                self.out.writerow([int(kf[i]), int(t_ns[i]), f"{pose[i, 0]:.3f}", f"{pose[i, 1]:.3f}", f"{pose[i, 2]:.6f}",
-                                   int(k), f"{pred.probs[i, k]:.6f}", *(f"{v:.3f}" for v in pred.modes[i, k].ravel())])
+                self.out.writerow(
+                    [
+                        int(kf[i]),
+                        int(t_ns[i]),
+                        f"{pose[i, 0]:.3f}",
+                        f"{pose[i, 1]:.3f}",
+                        f"{pose[i, 2]:.6f}",
+                        int(k),
+                        f"{pred.probs[i, k]:.6f}",
+                        *(f"{v:.3f}" for v in pred.modes[i, k].ravel()),
+                    ]
+                )
 
     def close(self) -> None:
         self.file.close()
@@ -154,8 +176,13 @@ class JsonSink:
     def write(self, batch: EvalBatch, pred: Prediction) -> None:
         kf, t_ns, pose = _rows(batch)
         for i in range(len(kf)):
-            item = {"keyframe": int(kf[i]), "t_ns": int(t_ns[i]), "pose": [round(float(v), 6) for v in pose[i]],
-                    "modes": np.round(pred.modes[i], 3).tolist(), "probs": np.round(pred.probs[i], 6).tolist()}
+            item = {
+                "keyframe": int(kf[i]),
+                "t_ns": int(t_ns[i]),
+                "pose": [round(float(v), 6) for v in pose[i]],
+                "modes": np.round(pred.modes[i], 3).tolist(),
+                "probs": np.round(pred.probs[i], 6).tolist(),
+            }
             self.file.write(("" if self.first else ",\n") + "  " + json.dumps(item))
             self.first = False
 
@@ -179,8 +206,13 @@ def open_sink(path: Path, meta: dict) -> Sink:
 
 
 def predict_store(
-    store: ShardStore, topomap: TopoMap, predictor: Predictor, sinks: list[Sink], chunk: int = 256,
-    on_chunk: Callable[[EvalBatch, Prediction], None] | None = None, progress: Callable[[int, int], None] | None = None,
+    store: ShardStore,
+    topomap: TopoMap,
+    predictor: Predictor,
+    sinks: list[Sink],
+    chunk: int = 256,
+    on_chunk: Callable[[EvalBatch, Prediction], None] | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> int:
     """Predict every keyframe of ``store`` and hand each chunk to ``sinks`` (and ``on_chunk``).
     Returns the number of keyframes predicted. Sinks are closed when all went well, and dropped

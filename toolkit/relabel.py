@@ -24,9 +24,14 @@ def stored_track(store: ShardStore) -> PoseTrack:
     """The full pose track kept in a store's ``track/*`` arrays."""
     pose = store.read("track/pose")
     return PoseTrack(
-        t_ns=store.read("track/t_ns"), xy=pose[:, :2], yaw_rad=pose[:, 2], crs=store.attrs["crs"],
-        heading_source=store.attrs.get("heading_source", "ins"), latlon=store.read("track/latlon"),
-        frame_index=store.read("track/frame_index"), source=store.name,
+        t_ns=store.read("track/t_ns"),
+        xy=pose[:, :2],
+        yaw_rad=pose[:, 2],
+        crs=store.attrs["crs"],
+        heading_source=store.attrs.get("heading_source", "ins"),
+        latlon=store.read("track/latlon"),
+        frame_index=store.read("track/frame_index"),
+        source=store.name,
     )
 
 

@@ -50,9 +50,7 @@ class PoseTrack:
         if self.frame_index is None:
             self.frame_index = np.arange(n, dtype=np.int64)
         if not (len(self.xy) == len(self.yaw_rad) == len(self.frame_index) == n):
-            raise ValueError(
-                f"pose track arrays disagree in length: t {n}, xy {len(self.xy)}, yaw {len(self.yaw_rad)}"
-            )
+            raise ValueError(f"pose track arrays disagree in length: t {n}, xy {len(self.xy)}, yaw {len(self.yaw_rad)}")
 
     def __len__(self) -> int:
         return len(self.t_ns)
@@ -62,7 +60,7 @@ class PoseTrack:
         """(N, 3) x, y, yaw_rad."""
         return np.column_stack([self.xy, self.yaw_rad])
 
-    def subset(self, idx: np.ndarray) -> "PoseTrack":
+    def subset(self, idx: np.ndarray) -> PoseTrack:
         """The track at the given indices (same CRS and provenance)."""
         assert self.frame_index is not None  # filled in __post_init__
         return PoseTrack(

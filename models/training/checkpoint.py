@@ -66,13 +66,19 @@ def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dic
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # torch raises many types for a damaged or non-torch file
-        raise StoreError(f"{path} is not a readable checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:120]}); "
-                         "it may be truncated or from another tool; retrain or pass another file") from None
+        raise StoreError(
+            f"{path} is not a readable checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:120]}); "
+            "it may be truncated or from another tool; retrain or pass another file"
+        ) from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:
-        raise StoreError(f"{path} is a torch file but not a topotraj checkpoint (no format marker); "
-                         "pass a checkpoint written by topotraj train")
+        raise StoreError(
+            f"{path} is a torch file but not a topotraj checkpoint (no format marker); "
+            "pass a checkpoint written by topotraj train"
+        )
     if state.get("format_version", 0) > FORMAT_VERSION:
-        raise StoreError(f"{path} has checkpoint format {state['format_version']}, this topotraj reads ≤ {FORMAT_VERSION}; upgrade topotraj")
+        raise StoreError(
+            f"{path} has checkpoint format {state['format_version']}, this topotraj reads ≤ {FORMAT_VERSION}; upgrade topotraj"
+        )
     return state
 
 

@@ -31,10 +31,21 @@ class EpochInterrupted(Exception):
         self.batches_done = batches_done
 
 
-def train_one_epoch(model: nn.Module, criterion: Callable, loader: Iterable, optimizer: torch.optim.Optimizer,
-                    scheduler, device: torch.device, grad_clip: float, amp_dtype: torch.dtype | None,
-                    scaler: torch.amp.GradScaler | None, channels_last: bool, batches_total: int,
-                    batches_before: int = 0, on_step: StepCallback | None = None) -> dict[str, float]:
+def train_one_epoch(
+    model: nn.Module,
+    criterion: Callable,
+    loader: Iterable,
+    optimizer: torch.optim.Optimizer,
+    scheduler,
+    device: torch.device,
+    grad_clip: float,
+    amp_dtype: torch.dtype | None,
+    scaler: torch.amp.GradScaler | None,
+    channels_last: bool,
+    batches_total: int,
+    batches_before: int = 0,
+    on_step: StepCallback | None = None,
+) -> dict[str, float]:
     """Mean loss terms over the epoch's batches, plus ``samples_per_s`` and ``seconds``."""
     model.train()
     sums: dict[str, float] = {}

@@ -17,7 +17,8 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from topotraj.models.config import Config, check_grid as check_config_grid, dumps_toml
+from topotraj.models.config import Config, dumps_toml
+from topotraj.models.config import check_grid as check_config_grid
 from topotraj.models.data import Augment, BlockShuffleSampler, TrajectoryDataset, collate
 from topotraj.models.predictor import LearnedPredictor
 from topotraj.models.zoo import NEEDS_FIT, FitData, build_model, count_parameters, fit_buffers
@@ -111,13 +112,20 @@ def _check_resume(previous: dict, now: dict, out: Path) -> None:
         elif a != b:
             diffs.append(f"{sec}: {a!r} → {b!r}")
     if [s["sha256"] for s in previous["stores"]] != [s["sha256"] for s in now["stores"]]:
-        diffs.append("training stores: " + ", ".join(s["name"] for s in previous["stores"]) + " → "
-                     + ", ".join(s["name"] for s in now["stores"]) + " (or their content)")
+        diffs.append(
+            "training stores: "
+            + ", ".join(s["name"] for s in previous["stores"])
+            + " → "
+            + ", ".join(s["name"] for s in now["stores"])
+            + " (or their content)"
+        )
     if [s["sha256"] for s in previous.get("val_stores", [])] != [s["sha256"] for s in now.get("val_stores", [])]:
         diffs.append("validation stores differ")
     if diffs:
-        raise ConfigError(f"--resume {out}: the run was started with other settings ({'; '.join(diffs[:6])}); "
-                          "resume with the original ones or start a new --out")
+        raise ConfigError(
+            f"--resume {out}: the run was started with other settings ({'; '.join(diffs[:6])}); "
+            "resume with the original ones or start a new --out"
+        )
 
 
 def _fit_data(ds: TrajectoryDataset, seed: int, flip: bool) -> FitData:
@@ -145,8 +153,12 @@ def _append_log(path: Path, row: dict[str, float]) -> None:
         w.writerow(row)
 
 
-def train(req: TrainRequest, on_step: TrainStepCallback | None = None, on_epoch: EpochCallback | None = None,
-          on_note: Callable[[str], None] | None = None) -> TrainResult:
+def train(
+    req: TrainRequest,
+    on_step: TrainStepCallback | None = None,
+    on_epoch: EpochCallback | None = None,
+    on_note: Callable[[str], None] | None = None,
+) -> TrainResult:
     cfg, out = req.cfg, Path(req.out)
     env = dist_env.init_from_env(torch.device("cuda") if req.device.startswith("cuda") else torch.device("cpu"))
     device = _device(req.device, env)
@@ -161,19 +173,35 @@ def train(req: TrainRequest, on_step: TrainStepCallback | None = None, on_epoch:
     aug = Augment(cfg.augment.flip_p, cfg.augment.route_shift_m)
     ds = TrajectoryDataset(train_paths, aug, seed=cfg.train.seed, past_channel=cfg.model.past_channel)
     if len(ds) == 0:
-        raise StoreError(f"the training stores {', '.join(p.name for p in train_paths)} hold no samples; "
-                         "ingest longer drives (samples need 10 future and 2 past keyframes)")
+        raise StoreError(
+            f"the training stores {', '.join(p.name for p in train_paths)} hold no samples; "
+            "ingest longer drives (samples need 10 future and 2 past keyframes)"
+        )
     check_config_grid(cfg, ds.grid, "the training stores")
     if val_paths:  # labels and BEV present, and the training grid (the dataset refuses mixed grids)
         TrajectoryDataset(train_paths + val_paths)
     meta: dict[str, Any] = {
-        "tool": "topotraj", "tool_version": TOOL_VERSION, "command": req.command,
-        "config": cfg.to_dict(), "model": cfg.model.name, "profile": cfg.profile,
-        "stores": [store_identity(p) for p in train_paths], "val_stores": [store_identity(p) for p in val_paths],
-        "samples": len(ds), "grid": ds.grid.to_dict(), "label_params": ds.params.to_dict(),
-        "world_size": env.world_size, "device": str(device), "seed": cfg.train.seed,
-        "torch": torch.__version__, "host": {"machine": platform.machine(), "processor": platform.processor(),
-                                              "cpus": torch.get_num_threads(), "python": platform.python_version()},
+        "tool": "topotraj",
+        "tool_version": TOOL_VERSION,
+        "command": req.command,
+        "config": cfg.to_dict(),
+        "model": cfg.model.name,
+        "profile": cfg.profile,
+        "stores": [store_identity(p) for p in train_paths],
+        "val_stores": [store_identity(p) for p in val_paths],
+        "samples": len(ds),
+        "grid": ds.grid.to_dict(),
+        "label_params": ds.params.to_dict(),
+        "world_size": env.world_size,
+        "device": str(device),
+        "seed": cfg.train.seed,
+        "torch": torch.__version__,
+        "host": {
+            "machine": platform.machine(),
+            "processor": platform.processor(),
+            "cpus": torch.get_num_threads(),
+            "python": platform.python_version(),
+        },
     }
     if device.type == "cuda":
         meta["host"]["gpu"] = torch.cuda.get_device_name(device)
@@ -187,7 +215,9 @@ def train(req: TrainRequest, on_step: TrainStepCallback | None = None, on_epoch:
         _check_resume(json.loads((out / "run.json").read_text()), meta, out)
         buffers = {k: v.numpy() for k, v in state.get("buffers", {}).items()}
     else:
-        buffers, fit_note = fit_buffers(cfg, ds.params, _fit_data(ds, cfg.train.seed, aug.flip_p > 0) if cfg.model.name in NEEDS_FIT else None)
+        buffers, fit_note = fit_buffers(
+            cfg, ds.params, _fit_data(ds, cfg.train.seed, aug.flip_p > 0) if cfg.model.name in NEEDS_FIT else None
+        )
         if fit_note:
             note(f"trajectory set: {fit_note}")
 
@@ -222,30 +252,63 @@ def train(req: TrainRequest, on_step: TrainStepCallback | None = None, on_epoch:
         (out / "config.toml").write_text(dumps_toml(cfg.to_dict()))
         meta["parameters"] = count_parameters(core)
         write_json(out / "run.json", meta)
-    predictor = LearnedPredictor(core, ds.grid, ds.params, device, cfg.train.val_batch_size, cfg.model.past_channel, amp_dtype,
-                                 channels_last=channels_last)
+    predictor = LearnedPredictor(
+        core, ds.grid, ds.params, device, cfg.train.val_batch_size, cfg.model.past_channel, amp_dtype, channels_last=channels_last
+    )
 
     def snapshot(epoch_done: int, batches_done: int) -> dict:
-        return {"model": core.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-                "epoch": epoch_done, "batches_done": batches_done, "rng": _rng_state(device),
-                "buffers": {k: torch.as_tensor(np.asarray(v, np.float32)) for k, v in buffers.items()},
-                "config": cfg.to_dict(), "grid": ds.grid.to_dict(), "label_params": ds.params.to_dict(),
-                "model_name": cfg.model.name, "best_fde": best, "tool_version": TOOL_VERSION}
+        return {
+            "model": core.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "scheduler": scheduler.state_dict(),
+            "epoch": epoch_done,
+            "batches_done": batches_done,
+            "rng": _rng_state(device),
+            "buffers": {k: torch.as_tensor(np.asarray(v, np.float32)) for k, v in buffers.items()},
+            "config": cfg.to_dict(),
+            "grid": ds.grid.to_dict(),
+            "label_params": ds.params.to_dict(),
+            "model_name": cfg.model.name,
+            "best_fde": best,
+            "tool_version": TOOL_VERSION,
+        }
 
     last_epoch = min(cfg.train.epochs, req.until_epoch or cfg.train.epochs)
     best_train_loss = None
     try:
         for epoch in range(start_epoch, last_epoch):
             sampler.set_epoch(epoch, skip=batches_before * cfg.train.batch_size)
-            loader = DataLoader(ds, batch_size=cfg.train.batch_size, sampler=sampler, num_workers=cfg.train.workers,
-                                collate_fn=collate, pin_memory=device.type == "cuda", persistent_workers=False,
-                                # its own generator: creating a loader must not draw from the global RNG
-                                # (dropout's), or a mid-epoch resume would see other masks than one run
-                                generator=torch.Generator().manual_seed(cfg.train.seed * 100_003 + epoch))
+            loader = DataLoader(
+                ds,
+                batch_size=cfg.train.batch_size,
+                sampler=sampler,
+                num_workers=cfg.train.workers,
+                collate_fn=collate,
+                pin_memory=device.type == "cuda",
+                persistent_workers=False,
+                # its own generator: creating a loader must not draw from the global RNG
+                # (dropout's), or a mid-epoch resume would see other masks than one run
+                generator=torch.Generator().manual_seed(cfg.train.seed * 100_003 + epoch),
+            )
             try:
-                step_cb = (lambda done, total, info, e=epoch + 1: on_step(e, done, total, info)) if (on_step and env.is_main) else None
-                stats = train_one_epoch(model, criterion, loader, optimizer, scheduler, device, cfg.train.grad_clip,
-                                        amp_dtype, scaler, channels_last, steps, batches_before, step_cb)
+                step_cb = (
+                    (lambda done, total, info, e=epoch + 1: on_step(e, done, total, info)) if (on_step and env.is_main) else None
+                )
+                stats = train_one_epoch(
+                    model,
+                    criterion,
+                    loader,
+                    optimizer,
+                    scheduler,
+                    device,
+                    cfg.train.grad_clip,
+                    amp_dtype,
+                    scaler,
+                    channels_last,
+                    steps,
+                    batches_before,
+                    step_cb,
+                )
             except EpochInterrupted as e:
                 if env.is_main:
                     save_checkpoint(snapshot(epoch, e.batches_done), checkpoint_dir(out) / "last.pt")
@@ -262,7 +325,7 @@ def train(req: TrainRequest, on_step: TrainStepCallback | None = None, on_epoch:
                     row.update(validate(predictor, val_paths, cfg.train.val_metric))  # type: ignore[arg-type]
                     row["val_seconds"] = time.perf_counter() - vt
                 score = row.get("val_FDE")
-                improved = (score is not None and (best is None or score < best))
+                improved = score is not None and (best is None or score < best)
                 if score is None:  # no validation data: best = lowest training loss
                     improved = best_train_loss is None or row["loss"] < best_train_loss
                     best_train_loss = row["loss"] if improved else best_train_loss

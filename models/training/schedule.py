@@ -15,13 +15,23 @@ from topotraj.models.config import TrainConfig
 
 
 def build_optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
-    return torch.optim.AdamW(model.parameters(), lr=cfg.lr / cfg.div_factor, betas=(cfg.beta1_max, cfg.beta2),
-                             weight_decay=cfg.weight_decay)
+    return torch.optim.AdamW(
+        model.parameters(), lr=cfg.lr / cfg.div_factor, betas=(cfg.beta1_max, cfg.beta2), weight_decay=cfg.weight_decay
+    )
 
 
-def build_scheduler(optimizer: torch.optim.Optimizer, cfg: TrainConfig, steps_per_epoch: int) -> torch.optim.lr_scheduler.OneCycleLR:
+def build_scheduler(
+    optimizer: torch.optim.Optimizer, cfg: TrainConfig, steps_per_epoch: int
+) -> torch.optim.lr_scheduler.OneCycleLR:
     return torch.optim.lr_scheduler.OneCycleLR(
-        optimizer, max_lr=cfg.lr, total_steps=max(1, cfg.epochs * steps_per_epoch), pct_start=cfg.pct_start,
-        anneal_strategy="cos", cycle_momentum=True, base_momentum=cfg.beta1_min, max_momentum=cfg.beta1_max,
-        div_factor=cfg.div_factor, final_div_factor=cfg.final_div_factor,
+        optimizer,
+        max_lr=cfg.lr,
+        total_steps=max(1, cfg.epochs * steps_per_epoch),
+        pct_start=cfg.pct_start,
+        anneal_strategy="cos",
+        cycle_momentum=True,
+        base_momentum=cfg.beta1_min,
+        max_momentum=cfg.beta1_max,
+        div_factor=cfg.div_factor,
+        final_div_factor=cfg.final_div_factor,
     )

@@ -94,8 +94,22 @@ def build_model(cfg: Config, grid: BevGrid, params: LabelParams, buffers: dict[s
     model: nn.Module
     if name in ABLATIONS:
         ab = ABLATIONS[name]
-        model = TopoTrajNet(backbone, grid, feature_shape, t, ab, m.trunk_depth, m.trunk_relu, tuple(m.token_hidden),
-                            m.d_model, m.heads, m.ff, m.dropout, m.encoder_layers, m.decoder_layers)
+        model = TopoTrajNet(
+            backbone,
+            grid,
+            feature_shape,
+            t,
+            ab,
+            m.trunk_depth,
+            m.trunk_relu,
+            tuple(m.token_hidden),
+            m.d_model,
+            m.heads,
+            m.ff,
+            m.dropout,
+            m.encoder_layers,
+            m.decoder_layers,
+        )
         return model, TopoTrajCriterion(w, waypoint=not ab.heatmap_only)
     body = BaselineBody(backbone, m.trunk_depth, m.trunk_relu, tuple(m.regression_widths))
     if name == "mtp":

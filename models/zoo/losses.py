@@ -39,8 +39,9 @@ def endpoint_angles_deg(traj: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
     return torch.where(norms > 1e-12, ang, torch.zeros_like(ang))
 
 
-def mtp_best_mode(traj: torch.Tensor, gt: torch.Tensor, angle_threshold_deg: float = 5.0,
-                  generator: torch.Generator | None = None) -> torch.Tensor:
+def mtp_best_mode(
+    traj: torch.Tensor, gt: torch.Tensor, angle_threshold_deg: float = 5.0, generator: torch.Generator | None = None
+) -> torch.Tensor:
     """nuScenes MTP rule: among the modes whose end point lies within ``angle_threshold_deg`` of the
     ground truth's, the one with the lowest mean L2 distance; a random mode when none does. → (B,) long."""
     ave_l2 = (traj - gt[:, None]).norm(dim=-1).mean(-1)  # (B, M)
@@ -92,8 +93,14 @@ class MTPCriterion:
     original MultiPath, used with ``nll``). ``nll``: Gaussian NLL with the predicted log σ instead of smooth-L1.
     """
 
-    def __init__(self, weights: LossWeights = LossWeights(), angle_threshold_deg: float = 5.0,
-                 assign: str = "angle", nll: bool = False, anchors: torch.Tensor | None = None):
+    def __init__(
+        self,
+        weights: LossWeights = LossWeights(),
+        angle_threshold_deg: float = 5.0,
+        assign: str = "angle",
+        nll: bool = False,
+        anchors: torch.Tensor | None = None,
+    ):
         self.w, self.threshold, self.assign, self.nll, self.anchors = weights, angle_threshold_deg, assign, nll, anchors
 
     def __call__(self, out: dict, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -125,7 +132,9 @@ class CoverNetCriterion:
     def __call__(self, out: dict, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         gt = batch["future"].float()
         label = covernet_label(self.trajset.to(gt.device), gt)
-        terms = {"classification": self.w.classification * F.cross_entropy(out["logits"], label),
-                 "road": self.w.road * road_bce(out["road_logits"], batch["traj_mask"])}
+        terms = {
+            "classification": self.w.classification * F.cross_entropy(out["logits"], label),
+            "road": self.w.road * road_bce(out["road_logits"], batch["traj_mask"]),
+        }
         terms["total"] = sum(terms.values())  # type: ignore[assignment]
         return terms

@@ -36,8 +36,15 @@ class MTP(nn.Module):
     """Forward: ``traj`` (B, M, T, 2) metres, ``logits`` (B, M), ``road_logits``; with anchors (MultiPath)
     ``traj`` = anchors + regressed offsets; with ``log_sigma`` also (B, M, T, 2)."""
 
-    def __init__(self, body: BaselineBody, modes: int = 3, waypoints: int = 10, hidden: int = 4096,
-                 anchors: torch.Tensor | None = None, log_sigma: bool = False):
+    def __init__(
+        self,
+        body: BaselineBody,
+        modes: int = 3,
+        waypoints: int = 10,
+        hidden: int = 4096,
+        anchors: torch.Tensor | None = None,
+        log_sigma: bool = False,
+    ):
         super().__init__()
         self.body = body
         self.num_modes, self.waypoints, self.with_sigma = modes, waypoints, log_sigma

@@ -82,8 +82,9 @@ class TopoTrajNet(nn.Module):
         self.features = FeatureEncoder(c, waypoints, road=ablation.road)
         self.feature_mlp = TokenMLP(th * tw, token_hidden, d_model)
         self.position_mlp = TokenMLP(th * tw, token_hidden, d_model) if ablation.position else None
-        self.transformer = WaypointTransformer(d_model, heads, ff, dropout, encoder_layers,
-                                               decoder_layers if ablation.decoder else 0, waypoints)
+        self.transformer = WaypointTransformer(
+            d_model, heads, ff, dropout, encoder_layers, decoder_layers if ablation.decoder else 0, waypoints
+        )
         self.out = nn.Linear(d_model, 2)
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor | None]:

@@ -49,8 +49,16 @@ class WaypointTransformer(nn.Module):
     ``decoder_layers = 0`` is ablation T3: the encoder output is the result.
     """
 
-    def __init__(self, d_model: int = 64, heads: int = 8, ff: int = 128, dropout: float = 0.1,
-                 encoder_layers: int = 6, decoder_layers: int = 6, queries: int = 10):
+    def __init__(
+        self,
+        d_model: int = 64,
+        heads: int = 8,
+        ff: int = 128,
+        dropout: float = 0.1,
+        encoder_layers: int = 6,
+        decoder_layers: int = 6,
+        queries: int = 10,
+    ):
         super().__init__()
         self.encoder = nn.ModuleList(EncoderLayer(d_model, heads, ff, dropout) for _ in range(encoder_layers))
         self.decoder = nn.ModuleList(DecoderLayer(d_model, heads, ff, dropout) for _ in range(decoder_layers))
@@ -73,4 +81,3 @@ class WaypointTransformer(nn.Module):
         for layer in self.decoder:
             tgt = layer(tgt, memory, pos, query_pos)
         return tgt  # (B, T, d), no final norm
-

@@ -59,9 +59,7 @@ assert _DENSITY_LUT[-1] == 1.0
 def _check(points: np.ndarray, grid: BevGrid, intensity_max: float) -> np.ndarray:
     points = np.asarray(points)
     if points.ndim != 2 or points.shape[1] != 4:
-        raise ValueError(
-            f"LiDAR points must be an (N, 4) array of x, y, z, intensity; got shape {points.shape}"
-        )
+        raise ValueError(f"LiDAR points must be an (N, 4) array of x, y, z, intensity; got shape {points.shape}")
     if not np.issubdtype(points.dtype, np.number) or np.issubdtype(points.dtype, np.complexfloating):
         raise ValueError(f"LiDAR points must be real numbers; got dtype {points.dtype}")
     if not isinstance(grid, BevGrid):
@@ -101,9 +99,7 @@ def rasterize(points: np.ndarray, grid: BevGrid = PAPER_GRID, intensity_max: flo
     return out
 
 
-def rasterize_reference(
-    points: np.ndarray, grid: BevGrid = PAPER_GRID, intensity_max: float = 1.0
-) -> np.ndarray:
+def rasterize_reference(points: np.ndarray, grid: BevGrid = PAPER_GRID, intensity_max: float = 1.0) -> np.ndarray:
     """The plain, obviously correct version of :func:`rasterize`. The tests check the kernels against it.
 
     Same arguments and result. It follows SPEC §4 line by line; speed is not its job.

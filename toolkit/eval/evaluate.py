@@ -50,13 +50,22 @@ class EvalBatch:
     def __len__(self) -> int:
         return len(self.past)
 
-    def take(self, rows: np.ndarray | slice) -> "EvalBatch":
+    def take(self, rows: np.ndarray | slice) -> EvalBatch:
         """The batch restricted to ``rows``."""
+
         def pick(a):
             return None if a is None else a[rows]
 
-        return EvalBatch(self.past[rows], self.route[rows], self.route_past[rows], pick(self.future), self.store,
-                         pick(self.index), pick(self.keyframe), pick(self.route_offset_m))
+        return EvalBatch(
+            self.past[rows],
+            self.route[rows],
+            self.route_past[rows],
+            pick(self.future),
+            self.store,
+            pick(self.index),
+            pick(self.keyframe),
+            pick(self.route_offset_m),
+        )
 
 
 Predictor = Callable[[EvalBatch], Prediction]
@@ -133,7 +142,9 @@ def _rng(seed: int, store_name: str, level: float, repeat: int) -> np.random.Gen
     return np.random.default_rng([seed, key])
 
 
-def evaluate_store(store: ShardStore, predictor: Predictor, config: EvalConfig, batch: EvalBatch | None = None) -> RecordingResult:
+def evaluate_store(
+    store: ShardStore, predictor: Predictor, config: EvalConfig, batch: EvalBatch | None = None
+) -> RecordingResult:
     """Score ``predictor`` on every labelled sample of ``store`` at each route offset of ``config``
     (``batch``: the store's samples when already loaded, to share one read among predictors)."""
     batch = batch if batch is not None else load_batch(store, config.num_points)
@@ -153,8 +164,14 @@ def evaluate_store(store: ShardStore, predictor: Predictor, config: EvalConfig, 
             rows = metrics.per_sample(pred.modes, pred.probs, b.future, config.variant)
             res.by_level[level].append({k: float(np.mean(v)) for k, v in rows.items()})
             for i in range(len(b)):
-                row = {"recording": store.name, "sample": i, "t_ns": int(t_ns[i]), "offset_m": level, "repeat": r,
-                       "route_offset_m": float(b.route_offset_m[i])}
+                row = {
+                    "recording": store.name,
+                    "sample": i,
+                    "t_ns": int(t_ns[i]),
+                    "offset_m": level,
+                    "repeat": r,
+                    "route_offset_m": float(b.route_offset_m[i]),
+                }
                 row.update({k: float(v[i]) for k, v in rows.items()})
                 res.rows.append(row)
     return res
@@ -193,8 +210,7 @@ def find_eval_stores(data: Path, split: list[str] | None) -> list[ShardStore]:
         missing = wanted - {s.name for s in stores}
         if missing:
             raise StoreError(
-                f"--split names {', '.join(sorted(missing))}, not found in {data}; "
-                f"it holds {', '.join(s.name for s in stores)}"
+                f"--split names {', '.join(sorted(missing))}, not found in {data}; it holds {', '.join(s.name for s in stores)}"
             )
         stores = [s for s in stores if s.name in wanted]
     return stores

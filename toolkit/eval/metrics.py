@@ -167,9 +167,7 @@ def _linspace_rows(start: np.ndarray, stop: np.ndarray, num: int) -> F64:
     return _f64(y)
 
 
-def _lerp_like_numpy(
-    keys: F64, x0: F64, x1: F64, f0: F64, f1: F64, unused: NDArray[np.bool_] | None = None
-) -> F64:
+def _lerp_like_numpy(keys: F64, x0: F64, x1: F64, f0: F64, f1: F64, unused: NDArray[np.bool_] | None = None) -> F64:
     """numpy interp's segment formula: ``slope*(x - x0) + f0``, and its NaN fallbacks, elementwise.
 
     ``unused`` marks entries whose result the caller overwrites; they skip the (rare, slow) fallback.
@@ -367,9 +365,7 @@ def _aligned_block(p: np.ndarray, g: np.ndarray, variant: Variant, samples: int)
         return np.sqrt(sq, out=sq)
 
 
-def aligned_distance(
-    pred: ArrayLike, gt: ArrayLike, variant: Variant = "paper", samples: int = PAPER_SAMPLES
-) -> AlignedDistance:
+def aligned_distance(pred: ArrayLike, gt: ArrayLike, variant: Variant = "paper", samples: int = PAPER_SAMPLES) -> AlignedDistance:
     """The paper's aligned distance between predictions and ground truth (SPEC §8), per sample and mode.
 
     Take the ground truth's last point (x1, y1). If ``|y1| > |x1|`` the key axis is y, else x. Both curves are
@@ -421,8 +417,9 @@ def aligned_distance(
 # ---------------------------------------------------------------------------------------------------------------
 
 
-def fde_top(pred: ArrayLike, probs: ArrayLike | None, gt: ArrayLike, variant: Variant = "paper",
-            dist: AlignedDistance | None = None) -> F64:
+def fde_top(
+    pred: ArrayLike, probs: ArrayLike | None, gt: ArrayLike, variant: Variant = "paper", dist: AlignedDistance | None = None
+) -> F64:
     """Aligned FDE of the most probable mode, metres, ``(B,)`` (the paper's FDE).
 
     ``pred`` (B, K, T, 2) or (B, T, 2); ``probs`` (B, K) or None (mode 0 is the top mode); ``gt`` (B, T, 2);
@@ -445,7 +442,11 @@ def _hit_in_top_k(ranked_max: np.ndarray, k: int, threshold_m: float) -> F64:
 
 
 def min_ade_k(
-    pred: ArrayLike, probs: ArrayLike | None, gt: ArrayLike, k: int = 1, variant: Variant = "paper",
+    pred: ArrayLike,
+    probs: ArrayLike | None,
+    gt: ArrayLike,
+    k: int = 1,
+    variant: Variant = "paper",
     dist: AlignedDistance | None = None,
 ) -> F64:
     """Smallest aligned ADE among the k most probable modes, metres, ``(B,)`` (the paper's minADE_k).
@@ -515,9 +516,7 @@ def hausdorff(pred: ArrayLike, gt: ArrayLike) -> F64:
 def _pointwise(p: np.ndarray, g: np.ndarray) -> F64:
     """Euclidean distance of corresponding waypoints ``(B, K, T)`` for p (B, K, T, 2), g (B, T, 2)."""
     if p.shape[2] != g.shape[1]:
-        raise ValueError(
-            f"pointwise metrics need as many predicted as ground-truth waypoints, got {p.shape[2]} and {g.shape[1]}"
-        )
+        raise ValueError(f"pointwise metrics need as many predicted as ground-truth waypoints, got {p.shape[2]} and {g.shape[1]}")
     diff = p.astype(np.float64, copy=False) - g.astype(np.float64, copy=False)[:, None]
     return np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])
 

@@ -51,8 +51,14 @@ def select_samples(results: list[RecordingResult], count: int, how: Selection, s
     return [(i, j) for i, j, _ in order[:count]]
 
 
-def write_pictures(out_dir: Path | str, stores: list[ShardStore], models: list[PicturedModel], count: int = 12,
-                   how: Selection = "worst", seed: int = 0) -> list[Path]:
+def write_pictures(
+    out_dir: Path | str,
+    stores: list[ShardStore],
+    models: list[PicturedModel],
+    count: int = 12,
+    how: Selection = "worst",
+    seed: int = 0,
+) -> list[Path]:
     """One PNG per chosen sample (``NN-<recording>-s<sample>.png``, a panel per predictor side by side)
     and ``overview.png`` (the first predictor's panels tiled). Returns the paths written."""
     out_dir = Path(out_dir)
@@ -80,8 +86,14 @@ def _panel(store: ShardStore, grid: BevGrid, model: PicturedModel, si: int, row:
     kf = int(one.keyframe[0]) if one.keyframe is not None else None
     bev = store.array("bev")[kf] if store.has_bev and kf is not None else None
     img = prediction_panel(
-        grid, one.route[0], one.route_past[0], one.past[0], pred.modes[row], pred.probs[row],
-        future=one.future[0] if one.future is not None else None, bev=bev,
+        grid,
+        one.route[0],
+        one.route_past[0],
+        one.past[0],
+        pred.modes[row],
+        pred.probs[row],
+        future=one.future[0] if one.future is not None else None,
+        bev=bev,
         heatmap=layers["heatmap"][0] if "heatmap" in layers else None,
         road=layers["road"][0] if "road" in layers else None,
         title=f"{store.name} sample {row}",

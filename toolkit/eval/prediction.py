@@ -28,7 +28,7 @@ class Prediction:
             raise ValueError(f"probs must be (B, K) = {self.modes.shape[:2]}, got {self.probs.shape}")
 
     @classmethod
-    def single(cls, traj: np.ndarray) -> "Prediction":
+    def single(cls, traj: np.ndarray) -> Prediction:
         """One mode with probability 1 from (B, T, 2)."""
         traj = np.asarray(traj)
         return cls(traj[:, None], np.ones((len(traj), 1)))

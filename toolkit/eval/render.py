@@ -35,8 +35,9 @@ def bev_background(grid: BevGrid, bev: np.ndarray | None) -> np.ndarray:
     return np.ascontiguousarray(np.stack([b[2], b[1], b[0]], axis=-1))
 
 
-def _scene(img: np.ndarray, grid: BevGrid, route: np.ndarray, route_past: np.ndarray, past: np.ndarray,
-           future: np.ndarray | None) -> None:
+def _scene(
+    img: np.ndarray, grid: BevGrid, route: np.ndarray, route_past: np.ndarray, past: np.ndarray, future: np.ndarray | None
+) -> None:
     """Route (blue), past (grey) and ground truth (red, with its waypoints) onto ``img``, in place."""
     route_all = join_past_future(route_past, route)
     cv2.polylines(img, [_pts(grid, route_all).reshape(-1, 1, 2)], False, ROUTE, 3, cv2.LINE_AA)

@@ -27,8 +27,14 @@ def _perturbation(results: list[RecordingResult], config: EvalConfig) -> list[di
     return out
 
 
-def build_report(model: str, data: str, results: list[RecordingResult], config: EvalConfig,
-                 model_run: dict | None = None, label: str | None = None) -> dict:
+def build_report(
+    model: str,
+    data: str,
+    results: list[RecordingResult],
+    config: EvalConfig,
+    model_run: dict | None = None,
+    label: str | None = None,
+) -> dict:
     """The report dict. ``metrics`` are at the unperturbed level (or the first level given).
     ``model_run``: for a trained model, its run folder, checkpoint, epoch, config and data hashes;
     ``label``: the name shown in tables and plots (default: ``model``)."""

@@ -17,7 +17,7 @@ import math
 import os
 import re
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache
 from importlib import resources
 from pathlib import Path
 from types import TracebackType
@@ -65,7 +65,7 @@ _RESERVED_METADATA = ("tool_version", "origin_utm_x_m", "origin_utm_y_m", "map_f
 
 
 # -- schemas -------------------------------------------------------------------------------------------
-@lru_cache(maxsize=None)
+@cache
 def schema_bytes(name: str) -> bytes:
     """The vendored Foxglove JSON Schema ``name`` ("SceneUpdate", "FrameTransform", …) as stored."""
     resource = resources.files("topotraj.schemas") / "foxglove" / f"{name}.json"
@@ -76,7 +76,7 @@ def schema_bytes(name: str) -> bytes:
     return (Path(topotraj.schemas.__file__).parent / "foxglove" / f"{name}.json").read_bytes()
 
 
-@lru_cache(maxsize=None)
+@cache
 def schema_title(name: str) -> str:
     """The schema's ``title`` ("foxglove.SceneUpdate"), which is the MCAP schema name."""
     return json.loads(schema_bytes(name))["title"]
@@ -309,9 +309,7 @@ def prediction_update(model: str, modes: np.ndarray, probs: np.ndarray, t_ns: in
     modes = np.asarray(modes, dtype=np.float64)
     probs = np.asarray(probs, dtype=np.float64).reshape(-1)
     if modes.ndim != 3 or modes.shape[-1] != 2 or probs.shape != (modes.shape[0],):
-        raise ValueError(
-            f"model {model!r}: modes must be (K, T, 2) and probabilities (K,); got {modes.shape} and {probs.shape}"
-        )
+        raise ValueError(f"model {model!r}: modes must be (K, T, 2) and probabilities (K,); got {modes.shape} and {probs.shape}")
     lines, texts = [], []
     for k, (mode, prob) in enumerate(zip(modes, probs)):
         xy = finite_rows(mode)
@@ -493,9 +491,7 @@ class FoxgloveExport:
     def __enter__(self) -> FoxgloveExport:
         return self
 
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
         if exc_type is None:
             self.close()
         else:

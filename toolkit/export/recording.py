@@ -28,8 +28,11 @@ class StoreExporter:
     def __init__(self, path: Path | str, store: ShardStore, with_lidar: bool = False):
         self.store = store
         self.recording = _open_source(store) if with_lidar else None
-        meta = {"store": str(store.path), "recording": str(store.attrs.get("source", {}).get("path", "")),
-                "crs": str(store.attrs.get("crs", ""))}
+        meta = {
+            "store": str(store.path),
+            "recording": str(store.attrs.get("source", {}).get("path", "")),
+            "crs": str(store.attrs.get("crs", "")),
+        }
         self.writer = FoxgloveExport(path, metadata=meta)
 
     def write(self, batch: EvalBatch, predictions: dict[str, Prediction]) -> None:
@@ -43,14 +46,19 @@ class StoreExporter:
         bev = store.array("bev")[lo:hi][kf - lo] if store.has_bev else None
         scans = self._scans(kf)
         for i in range(len(batch)):
-            self.writer.write(ExportFrame(
-                t_ns=int(t_ns[i]), pose=poses[i], route=join_past_future(batch.route_past[i], batch.route[i]),
-                predictions={name: (p.modes[i], p.probs[i]) for name, p in predictions.items()},
-                bev=bev[i] if bev is not None else None,
-                future=batch.future[i] if batch.future is not None else None, past=batch.past[i],
-                points=scans[i] if scans is not None else None,
-                label=f"sample {int(batch.index[i])}" if batch.index is not None else f"keyframe {int(kf[i])}",
-            ))
+            self.writer.write(
+                ExportFrame(
+                    t_ns=int(t_ns[i]),
+                    pose=poses[i],
+                    route=join_past_future(batch.route_past[i], batch.route[i]),
+                    predictions={name: (p.modes[i], p.probs[i]) for name, p in predictions.items()},
+                    bev=bev[i] if bev is not None else None,
+                    future=batch.future[i] if batch.future is not None else None,
+                    past=batch.past[i],
+                    points=scans[i] if scans is not None else None,
+                    label=f"sample {int(batch.index[i])}" if batch.index is not None else f"keyframe {int(kf[i])}",
+                )
+            )
 
     def _scans(self, keyframes: np.ndarray) -> list[np.ndarray] | None:
         if self.recording is None:
@@ -74,8 +82,10 @@ def lidar_source(store: ShardStore) -> Path:
     if "keyframes/scan_index" not in store.group:
         raise StoreError(f"{store.path} has no LiDAR scans to export; drop --with-lidar")
     if not src or not Path(src).exists():
-        raise StoreError(f"--with-lidar reads the scans from the recording {store.name} was ingested from, "
-                         f"{src or '(not recorded)'}, which is not there; drop --with-lidar or restore the recording")
+        raise StoreError(
+            f"--with-lidar reads the scans from the recording {store.name} was ingested from, "
+            f"{src or '(not recorded)'}, which is not there; drop --with-lidar or restore the recording"
+        )
     return Path(src)
 
 
@@ -93,8 +103,13 @@ def mcap_paths(path: Path, stores: list[ShardStore]) -> list[Path]:
     return [path.with_name(f"{path.stem}-{s.name}{path.suffix or '.mcap'}") for s in stores]
 
 
-def export_results(path: Path, stores: list[ShardStore], models: list[tuple[str, list[RecordingResult]]],
-                   with_lidar: bool = False, chunk: int = 64) -> list[Path]:
+def export_results(
+    path: Path,
+    stores: list[ShardStore],
+    models: list[tuple[str, list[RecordingResult]]],
+    with_lidar: bool = False,
+    chunk: int = 64,
+) -> list[Path]:
     """Eval's export: the first offset's predictions of every predictor, a frame per sample."""
     out = []
     for si, (store, target) in enumerate(zip(stores, mcap_paths(path, stores))):

@@ -66,7 +66,11 @@ def route_mask(
 
 
 def trajectory_mask(
-    past: np.ndarray, future: np.ndarray, grid: BevGrid, road_width_m: float = 2.0, scale: float = 0.25,
+    past: np.ndarray,
+    future: np.ndarray,
+    grid: BevGrid,
+    road_width_m: float = 2.0,
+    scale: float = 0.25,
     out: np.ndarray | None = None,
 ) -> np.ndarray:
     """Road-segmentation target: uint8 (H·scale, W·scale) past + future ground truth."""

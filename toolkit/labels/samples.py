@@ -35,7 +35,7 @@ class LabelParams:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "LabelParams":
+    def from_dict(cls, d: dict) -> LabelParams:
         d = dict(d)
         d["route"] = RouteParams(**d.get("route", {}))
         return cls(**d)

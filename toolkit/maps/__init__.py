@@ -1,8 +1,8 @@
 """Topometric maps: import clicked routes (CSV, GeoJSON, KML/KMZ, GPX, OSM XML), densify, read and write.
 
-    from topotraj.toolkit.maps import build_map, write_map, read_map
-    m = build_map(["clicks.kml"], spacing_m=2.0)   # TopoMap in UTM
-    write_map(m, "map.geojson"); read_map("map.geojson")
+from topotraj.toolkit.maps import build_map, write_map, read_map
+m = build_map(["clicks.kml"], spacing_m=2.0)   # TopoMap in UTM
+write_map(m, "map.geojson"); read_map("map.geojson")
 """
 
 from .build import build_map, detect_format, parse_latlon

@@ -39,9 +39,7 @@ def parse_number(text: str, path: Path, where: str, what: str) -> float:
     except (ValueError, AttributeError):
         value = math.nan
     if not math.isfinite(value):
-        raise InputFormatError(
-            f"{path.name} {where}: {what} {text!r} is not a number; fix or delete that entry"
-        )
+        raise InputFormatError(f"{path.name} {where}: {what} {text!r} is not a number; fix or delete that entry")
     return value
 
 
@@ -49,8 +47,7 @@ def check_latlon(lat: float, lon: float, path: Path, where: str) -> None:
     """Refuse a point outside the WGS84 range; the usual cause is swapped columns."""
     if abs(lat) > 90.0 or abs(lon) > 180.0:
         raise InputFormatError(
-            f"{path.name} {where}: latitude {lat} / longitude {lon} is out of range; "
-            "are latitude and longitude swapped?"
+            f"{path.name} {where}: latitude {lat} / longitude {lon} is out of range; are latitude and longitude swapped?"
         )
 
 
@@ -85,8 +82,7 @@ def parse_xml(data: bytes, path: Path, kind: str) -> ET.Element:
         line, col = e.position
         reason = str(e).split(":")[0]
         raise InputFormatError(
-            f"{path.name} is not readable {kind} (line {line}, column {col + 1}: {reason}); "
-            "export it again or repair the file"
+            f"{path.name} is not readable {kind} (line {line}, column {col + 1}: {reason}); export it again or repair the file"
         ) from None
     for el in root.iter():
         if isinstance(el.tag, str) and "}" in el.tag:

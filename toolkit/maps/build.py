@@ -47,9 +47,12 @@ IMPORTERS: dict[str, Importer] = {
     "osm": read_osm,
 }
 EXTENSIONS = {
-    ".csv": "csv", ".txt": "csv",
-    ".geojson": "geojson", ".json": "geojson",
-    ".kml": "kml", ".kmz": "kml",
+    ".csv": "csv",
+    ".txt": "csv",
+    ".geojson": "geojson",
+    ".json": "geojson",
+    ".kml": "kml",
+    ".kmz": "kml",
     ".gpx": "gpx",
     ".osm": "osm",
 }
@@ -67,8 +70,7 @@ def detect_format(path: Path, data: bytes) -> str:
         if root in ("gpx", "kml", "osm"):
             return root
         raise InputFormatError(
-            f"{path.name} is XML with root <{root or '?'}>, which is none of GPX, KML or OSM; export the route "
-            "in one of those"
+            f"{path.name} is XML with root <{root or '?'}>, which is none of GPX, KML or OSM; export the route in one of those"
         )
     raise InputFormatError(
         f"{path.name} has an unknown extension {ext or '(none)'!r}; use .csv, .geojson/.json, .kml/.kmz, .gpx "
@@ -199,9 +201,7 @@ def build_map(
     for name, clicks in parts:
         xy = _drop_repeats(wgs84_to_utm(clicks.latlon[:, 0], clicks.latlon[:, 1], crs))
         if len(xy) < 2:
-            raise MapError(
-                f"{name} gives only {len(xy)} distinct point; a map needs at least 2, so click more of the route"
-            )
+            raise MapError(f"{name} gives only {len(xy)} distinct point; a map needs at least 2, so click more of the route")
         pieces.append(xy)
     xy = densify(_drop_repeats(np.concatenate(pieces)), spacing_m)
 

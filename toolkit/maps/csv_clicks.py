@@ -57,11 +57,7 @@ def read_csv_clicks(path: Path, data: bytes) -> Clicks:
             f"{path.name} is not UTF-8 text (byte {e.start}); save it as UTF-8 CSV with lat and lon columns"
         ) from None
 
-    rows = [
-        (n, line)
-        for n, line in enumerate(text.splitlines(), start=1)
-        if line.strip() and not line.lstrip().startswith("#")
-    ]
+    rows = [(n, line) for n, line in enumerate(text.splitlines(), start=1) if line.strip() and not line.lstrip().startswith("#")]
     if not rows:
         raise InputFormatError(f"{path.name} contains no points; a click file needs at least 2 lat, lon rows")
 

@@ -122,8 +122,7 @@ def map_from_geojson(doc, name: str = "map") -> TopoMap:
         raise _bad(name, f"schema_version {version!r} is not a positive integer")
     if version > SCHEMA_VERSION:
         raise InputFormatError(
-            f"{name} has map schema_version {version}, newer than the {SCHEMA_VERSION} this topotraj reads; "
-            "upgrade topotraj"
+            f"{name} has map schema_version {version}, newer than the {SCHEMA_VERSION} this topotraj reads; upgrade topotraj"
         )
 
     geom = first.get("geometry")
@@ -201,8 +200,12 @@ def map_attrs(topomap: TopoMap | None) -> dict | None:
     if topomap is None:
         return None
     return {
-        "path": topomap.meta.get("path", ""), "sha256": topomap.meta.get("sha256", ""), "crs": topomap.crs,
-        "spacing_m": topomap.spacing_m, "vertices": len(topomap), "sources": topomap.sources,
+        "path": topomap.meta.get("path", ""),
+        "sha256": topomap.meta.get("sha256", ""),
+        "crs": topomap.crs,
+        "spacing_m": topomap.spacing_m,
+        "vertices": len(topomap),
+        "sources": topomap.sources,
     }
 
 

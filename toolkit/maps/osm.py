@@ -84,9 +84,7 @@ def parse_osm(path: Path, data: bytes) -> OsmGraph:
             wid = int(el.attrib["id"])
             refs = [int(nd.attrib["ref"]) for nd in el.iter("nd")]
         except (KeyError, ValueError):
-            raise InputFormatError(
-                f"{path.name} way {el.get('id')} lacks a numeric id or node ref; export it again"
-            ) from None
+            raise InputFormatError(f"{path.name} way {el.get('id')} lacks a numeric id or node ref; export it again") from None
         is_road = any(tag.get("k") == "highway" for tag in el.iter("tag"))
         all_ways.append((wid, refs, is_road))
     if not all_ways:
@@ -106,9 +104,7 @@ def parse_osm(path: Path, data: bytes) -> OsmGraph:
                 ways.append((wid, run))
             run = []
     if not ways:
-        raise InputFormatError(
-            f"{path.name} has ways but none with 2 or more of its nodes in the file; export it again"
-        )
+        raise InputFormatError(f"{path.name} has ways but none with 2 or more of its nodes in the file; export it again")
     return OsmGraph(nodes, ways, [path.name])
 
 
@@ -161,9 +157,7 @@ def route_between(graph: OsmGraph, route_from: tuple[float, float], route_to: tu
     src, src_m = _nearest(graph, ids, *route_from)
     dst, dst_m = _nearest(graph, ids, *route_to)
     if src == dst:
-        raise MapError(
-            f"--from and --to both snap to node {src} of {graph.label}; pick points further apart along the route"
-        )
+        raise MapError(f"--from and --to both snap to node {src} of {graph.label}; pick points further apart along the route")
     found = dijkstra(adj, src, dst)
     if found is None:
         raise MapError(
@@ -172,8 +166,12 @@ def route_between(graph: OsmGraph, route_from: tuple[float, float], route_to: tu
         )
     path, length_m = found
     meta = {
-        "from_node": src, "to_node": dst, "from_snap_m": round(src_m, 3), "to_snap_m": round(dst_m, 3),
-        "route_length_m": round(length_m, 3), "route_nodes": len(path),
+        "from_node": src,
+        "to_node": dst,
+        "from_snap_m": round(src_m, 3),
+        "to_snap_m": round(dst_m, 3),
+        "route_length_m": round(length_m, 3),
+        "route_nodes": len(path),
     }
     return Clicks(np.array([graph.nodes[i] for i in path], dtype=np.float64), "osm", meta)
 

@@ -55,7 +55,9 @@ def array_specs(grid: BevGrid, num_future: int, num_past: int, route_points: int
         ArraySpec("keyframes/track_index", "int64", (), "K", "row of track/* of each keyframe"),
         ArraySpec("keyframes/t_ns", "int64", (), "K", "keyframe time, ns"),
         ArraySpec("keyframes/pose", "float64", (3,), "K", "keyframe UTM x, y (m), yaw (rad)"),
-        ArraySpec("keyframes/scan_index", "int64", (), "K", "scan of the source rasterised for this keyframe (-1: none)", optional=True),
+        ArraySpec(
+            "keyframes/scan_index", "int64", (), "K", "scan of the source rasterised for this keyframe (-1: none)", optional=True
+        ),
         ArraySpec("keyframes/scan_dt_ns", "int64", (), "K", "scan time minus keyframe time, ns", optional=True),
         ArraySpec("bev", "uint8", (3, h, w), "K", "LiDAR BEV: intensity, height, density, quantised v·255", optional=True),
         ArraySpec("sample_keyframe", "int64", (), "N", "row of keyframes/* (and bev) of each sample"),
@@ -73,7 +75,7 @@ def array_specs(grid: BevGrid, num_future: int, num_past: int, route_points: int
     ]
 
 
-def specs_by_name(grid: BevGrid, params: "LabelParams") -> dict[str, ArraySpec]:
+def specs_by_name(grid: BevGrid, params: LabelParams) -> dict[str, ArraySpec]:
     """:func:`array_specs` for ``grid`` and the label sizes of ``params``, by array name."""
     specs = array_specs(grid, params.num_future, params.num_past, params.route.points, params.target_scale)
     return {s.name: s for s in specs}

@@ -20,6 +20,7 @@ from zarr.codecs import BloscCodec
 from ..errors import StoreError
 from .layout import PARTIAL_SUFFIX, SCHEMA_NAME, SCHEMA_VERSION, STORE_SUFFIX, ArraySpec, chunking
 
+
 def compressor(dtype: str) -> BloscCodec:
     """Blosc zstd level 3; byte-shuffle for multi-byte types. For uint8 rasters shuffling only hurts
     (a real KITTI BEV: 49 KB/sample unshuffled vs 85 KB bit-shuffled, and faster to decode)."""
@@ -49,8 +50,14 @@ def create_array(group: zarr.Group, spec: ArraySpec, n: int) -> zarr.Array:
     chunks, shards = chunking(spec, n)
     fill = np.nan if np.dtype(spec.dtype).kind == "f" else 0
     return group.create_array(
-        spec.name, shape=(n, *spec.tail), dtype=spec.dtype, chunks=chunks, shards=shards,
-        compressors=compressor(spec.dtype), fill_value=fill, dimension_names=None,
+        spec.name,
+        shape=(n, *spec.tail),
+        dtype=spec.dtype,
+        chunks=chunks,
+        shards=shards,
+        compressors=compressor(spec.dtype),
+        fill_value=fill,
+        dimension_names=None,
     )
 
 

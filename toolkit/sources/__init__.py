@@ -6,9 +6,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ..errors import SourceError
-from .base import Recording, Scan, SourceInfo
+from .base import DEFAULT_SENSOR_HEIGHT_M, Recording, Scan, SourceInfo
 from .keyframe_csv import ReferenceKeyframeCsv, looks_like_reference_csv
-from .base import DEFAULT_SENSOR_HEIGHT_M
 from .kitti import KittiRawDrive, looks_like_kitti_drive
 
 ROS_SUFFIXES = (".mcap", ".bag", ".db3")
@@ -37,7 +36,7 @@ class SourceOptions:
     intensity_max: float | None = None
 
     @classmethod
-    def coerce(cls, value: "SourceOptions | dict | None") -> "SourceOptions":
+    def coerce(cls, value: SourceOptions | dict | None) -> SourceOptions:
         """``value`` as options: already options, a dict of their fields, or None (the defaults)."""
         if value is None:
             return cls()

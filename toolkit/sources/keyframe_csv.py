@@ -67,8 +67,14 @@ class ReferenceKeyframeCsv:
         self.info.files = [{"path": self.path.name, "sha256": sha256_file(self.path)}]
         self.info.notes.update(heading="track (the file has no yaw)", timestamps="UNIX + 28800 s = local time read as UTC, ns")
         return PoseTrack(
-            t_ns=t, xy=xy, yaw_rad=track_heading(xy), crs=crs, heading_source="track",
-            latlon=np.column_stack([lat, lon]), alt_m=alt, source=self.path.name,
+            t_ns=t,
+            xy=xy,
+            yaw_rad=track_heading(xy),
+            crs=crs,
+            heading_source="track",
+            latlon=np.column_stack([lat, lon]),
+            alt_m=alt,
+            source=self.path.name,
         )
 
     def scan_times_ns(self) -> np.ndarray:

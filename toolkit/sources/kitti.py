@@ -86,9 +86,7 @@ def read_velodyne_bin(path: Path) -> np.ndarray:
     """A Velodyne ``.bin`` → (N, 4) float32 x, y, z, reflectance in the Velodyne frame."""
     size = path.stat().st_size
     if size % 16:
-        raise InputFormatError(
-            f"{path}: size {size} bytes is not a multiple of 16 (4 float32 per point); the scan is truncated"
-        )
+        raise InputFormatError(f"{path}: size {size} bytes is not a multiple of 16 (4 float32 per point); the scan is truncated")
     return np.fromfile(path, dtype="<f4").reshape(-1, 4)
 
 

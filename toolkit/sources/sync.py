@@ -36,8 +36,15 @@ def poses_at(track: PoseTrack, t_ns: np.ndarray, max_gap_ns: int = DEFAULT_MAX_G
     if track.latlon is not None:
         latlon = track.latlon[lo] + w[:, None] * (track.latlon[hi_c] - track.latlon[lo])
     out = PoseTrack(
-        t_ns=t_ns[idx], xy=xy, yaw_rad=yaw, crs=track.crs, heading_source=track.heading_source, latlon=latlon,
-        alt_m=None if track.alt_m is None else track.alt_m[lo], frame_index=idx.astype(np.int64),
-        source=track.source, meta=dict(track.meta),
+        t_ns=t_ns[idx],
+        xy=xy,
+        yaw_rad=yaw,
+        crs=track.crs,
+        heading_source=track.heading_source,
+        latlon=latlon,
+        alt_m=None if track.alt_m is None else track.alt_m[lo],
+        frame_index=idx.astype(np.int64),
+        source=track.source,
+        meta=dict(track.meta),
     )
     return out, idx

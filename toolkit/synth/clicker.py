@@ -52,7 +52,7 @@ def _douglas_peucker(poly: np.ndarray, tol: float) -> np.ndarray:
             continue
         seg = poly[b] - poly[a]
         length = np.hypot(*seg)
-        rel = poly[a + 1:b] - poly[a]
+        rel = poly[a + 1 : b] - poly[a]
         if length < 1e-9:
             dist = np.hypot(rel[:, 0], rel[:, 1])
         else:
@@ -150,11 +150,13 @@ def write_geojson(path: Path | str, clicks: Clicks, name: str = "clicked route")
     path = Path(path)
     doc = {
         "type": "FeatureCollection",
-        "features": [{
-            "type": "Feature",
-            "properties": {"name": name, "source": "topotraj synthetic clicker"},
-            "geometry": {"type": "LineString", "coordinates": [[round(lon, 9), round(lat, 9)] for lat, lon in clicks.latlon]},
-        }],
+        "features": [
+            {
+                "type": "Feature",
+                "properties": {"name": name, "source": "topotraj synthetic clicker"},
+                "geometry": {"type": "LineString", "coordinates": [[round(lon, 9), round(lat, 9)] for lat, lon in clicks.latlon]},
+            }
+        ],
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(doc, indent=1) + "\n")

@@ -141,8 +141,9 @@ class _Canvas:
     def near(self, poly: np.ndarray, pad: float) -> list[np.ndarray]:
         """The runs of ``poly`` inside the canvas box (+``pad`` m), as cv2 point arrays."""
         box = self.box
-        inside = ((poly[:, 0] > box[0] - pad) & (poly[:, 0] < box[2] + pad)
-                  & (poly[:, 1] > box[1] - pad) & (poly[:, 1] < box[3] + pad))
+        inside = (
+            (poly[:, 0] > box[0] - pad) & (poly[:, 0] < box[2] + pad) & (poly[:, 1] > box[1] - pad) & (poly[:, 1] < box[3] + pad)
+        )
         if not inside.any():
             return []
         inside = inside | np.r_[inside[1:], False] | np.r_[False, inside[:-1]]
@@ -185,8 +186,9 @@ def _draw_camber(cv: _Canvas, roads: list[RoadDraw], road_px: np.ndarray, height
     for r in roads:
         cv.thick(crown, r.centre, GROUND_CELL_M, 0)
     dist = cv2.distanceTransform(crown, cv2.DIST_L2, 5) * GROUND_CELL_M
-    bumps = (0.012 * value_noise(cv.gx, cv.gy, 2.5, rng_key + 21, False)
-             + 0.005 * value_noise(cv.gx, cv.gy, 0.7, rng_key + 22, False))
+    bumps = 0.012 * value_noise(cv.gx, cv.gy, 2.5, rng_key + 21, False) + 0.005 * value_noise(
+        cv.gx, cv.gy, 0.7, rng_key + 22, False
+    )
     height[road_px] = (-CAMBER * dist + bumps)[road_px]
     side_px = ~road_px
     height[side_px] += 0.5 * bumps[side_px]
@@ -200,12 +202,15 @@ def _draw_lane_lines(cv: _Canvas, roads: list[RoadDraw], marks: np.ndarray) -> N
             cv.thick(marks, poly, w, 1)
         d = r.dashes
         if len(d):
-            sel = ((np.minimum(d[:, 0], d[:, 2]) < box[2]) & (np.maximum(d[:, 0], d[:, 2]) > box[0])
-                   & (np.minimum(d[:, 1], d[:, 3]) < box[3]) & (np.maximum(d[:, 1], d[:, 3]) > box[1]))
+            sel = (
+                (np.minimum(d[:, 0], d[:, 2]) < box[2])
+                & (np.maximum(d[:, 0], d[:, 2]) > box[0])
+                & (np.minimum(d[:, 1], d[:, 3]) < box[3])
+                & (np.maximum(d[:, 1], d[:, 3]) > box[1])
+            )
             for a in d[sel]:
                 p = cv.px(a.reshape(2, 2))
-                cv2.line(marks, tuple(p[0]), tuple(p[1]), 1, max(1, round(r.dash_width / GROUND_CELL_M)),
-                         cv2.LINE_8, 3)
+                cv2.line(marks, tuple(p[0]), tuple(p[1]), 1, max(1, round(r.dash_width / GROUND_CELL_M)), cv2.LINE_8, 3)
 
 
 def _clear_junctions(cv: _Canvas, junctions: np.ndarray, marks: np.ndarray) -> None:
@@ -213,7 +218,9 @@ def _clear_junctions(cv: _Canvas, junctions: np.ndarray, marks: np.ndarray) -> N
     if not len(junctions):
         return
     j, box = junctions, cv.box
-    sel = (j[:, 0] + j[:, 2] > box[0]) & (j[:, 0] - j[:, 2] < box[2]) & (j[:, 1] + j[:, 2] > box[1]) & (j[:, 1] - j[:, 2] < box[3])
+    sel = (
+        (j[:, 0] + j[:, 2] > box[0]) & (j[:, 0] - j[:, 2] < box[2]) & (j[:, 1] + j[:, 2] > box[1]) & (j[:, 1] - j[:, 2] < box[3])
+    )
     for cx, cy, rad in j[sel]:
         c = cv.px(np.array([[cx, cy]]))[0]
         cv2.circle(marks, (int(c[0]), int(c[1])), int(rad / GROUND_CELL_M * 8), 0, -1, cv2.LINE_8, 3)
@@ -230,13 +237,20 @@ def _draw_zebras(cv: _Canvas, crossings: np.ndarray, marks: np.ndarray) -> None:
         lft = np.array([-f[1], f[0]])
         for off in np.arange(-width / 2 + 0.5, width / 2 - 0.25, 1.0):
             q = np.array([cx, cy]) + lft * off
-            quad = np.array([q - f * depth / 2 - lft * 0.25, q + f * depth / 2 - lft * 0.25,
-                             q + f * depth / 2 + lft * 0.25, q - f * depth / 2 + lft * 0.25])
+            quad = np.array(
+                [
+                    q - f * depth / 2 - lft * 0.25,
+                    q + f * depth / 2 - lft * 0.25,
+                    q + f * depth / 2 + lft * 0.25,
+                    q - f * depth / 2 + lft * 0.25,
+                ]
+            )
             cv2.fillPoly(marks, [cv.px(quad).reshape(-1, 1, 2)], 1, cv2.LINE_8, 3)
 
 
-def _draw_urban_roads(cv: _Canvas, roads: list[RoadDraw], world: World, mat: np.ndarray, height: np.ndarray,
-                      rng_key: int) -> None:
+def _draw_urban_roads(
+    cv: _Canvas, roads: list[RoadDraw], world: World, mat: np.ndarray, height: np.ndarray, rng_key: int
+) -> None:
     """Sidewalks, cambered asphalt, curb stones and markings of the town roads on the canvas."""
     _draw_sidewalks(cv, roads, mat, height)
     asphalt = cv.zeros()
@@ -276,8 +290,7 @@ def _dig_ditches(cv: _Canvas, roads: list[RoadDraw], height: np.ndarray) -> None
         height -= dig
 
 
-def _draw_ruts_and_strips(cv: _Canvas, roads: list[RoadDraw], road_px: np.ndarray, mat: np.ndarray,
-                          height: np.ndarray) -> None:
+def _draw_ruts_and_strips(cv: _Canvas, roads: list[RoadDraw], road_px: np.ndarray, mat: np.ndarray, height: np.ndarray) -> None:
     """Wheel ruts 4 cm lower (dirt) and a grass strip 3 cm higher along the middle of grass-strip tracks."""
     ruts = cv.zeros()
     strip = cv.zeros()
@@ -320,8 +333,7 @@ def render_tile(world: World, prepared: list[RoadDraw], tx: int, ty: int) -> tup
     cv = _Canvas(tx, ty)
     box = cv.box
     rng_key = world.seed & 0x7FFFFFFF
-    roads = [r for r in prepared
-             if r.bbox[0] < box[2] and r.bbox[2] > box[0] and r.bbox[1] < box[3] and r.bbox[3] > box[1]]
+    roads = [r for r in prepared if r.bbox[0] < box[2] and r.bbox[2] > box[0] and r.bbox[1] < box[3] and r.bbox[3] > box[1]]
     if world.profile == "urban":
         mat, height = _urban_base(cv, rng_key)
         if roads:

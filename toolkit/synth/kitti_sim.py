@@ -41,7 +41,9 @@ def write_kitti_sim(
         real = shared / "kitti-oxts" / SEQUENCES[seq]
         hmi = shared / "kitti-topometric" / f"kitti_{seq}_hmi.csv"
         if not real.is_dir() or not hmi.is_file():
-            raise SourceError(f"{real} or {hmi} is missing; pass --shared with the folder that holds kitti-oxts/ and kitti-topometric/")
+            raise SourceError(
+                f"{real} or {hmi} is missing; pass --shared with the folder that holds kitti-oxts/ and kitti-topometric/"
+            )
         target = out / SEQUENCES[seq]
         if seq in done and target.is_dir():
             entries.append(done[seq])
@@ -56,7 +58,9 @@ def write_kitti_sim(
             if progress is not None:
                 progress(f"{seq} render", d, t)
 
-        folder = write_synthetic_kitti(tmp, world, track, every=every, keyframes_only=keyframes_only, drive=drive_no, progress=tick)
+        folder = write_synthetic_kitti(
+            tmp, world, track, every=every, keyframes_only=keyframes_only, drive=drive_no, progress=tick
+        )
         target.parent.mkdir(parents=True, exist_ok=True)
         for calib in folder.parent.glob("calib_*.txt"):
             shutil.copy2(calib, target.parent / calib.name)

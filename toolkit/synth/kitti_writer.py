@@ -94,9 +94,7 @@ def write_calibration(date_dir: Path, calib: KittiCalibration = KittiCalibration
     """
     date_dir.mkdir(parents=True, exist_ok=True)
     t_iv = -np.asarray(calib.lidar_in_imu_m, np.float64)
-    (date_dir / "calib_imu_to_velo.txt").write_text(
-        f"calib_time: {calib.calib_time}\nR: {_fmt(np.eye(3))}\nT: {_fmt(t_iv)}\n"
-    )
+    (date_dir / "calib_imu_to_velo.txt").write_text(f"calib_time: {calib.calib_time}\nR: {_fmt(np.eye(3))}\nT: {_fmt(t_iv)}\n")
     r_cv = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])  # velo (fwd, left, up) → cam (right, down, fwd)
     t_cv = -r_cv @ np.asarray(calib.cam0_in_velo_m, np.float64)
     (date_dir / "calib_velo_to_cam.txt").write_text(
@@ -128,8 +126,7 @@ def _grad(v: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.gradient(v, t, axis=0)
 
 
-def oxts_packets(track: PoseTrack, alt_m: np.ndarray, roll_rad: np.ndarray, pitch_rad: np.ndarray
-                 ) -> np.ndarray:
+def oxts_packets(track: PoseTrack, alt_m: np.ndarray, roll_rad: np.ndarray, pitch_rad: np.ndarray) -> np.ndarray:
     """(N, 30) OXTS packets for a pose track with per-pose altitude (m), roll and pitch (rad, OXTS signs).
 
     Yaw is written from true east: yaw_true = yaw_grid − γ (γ = meridian convergence). Accelerations are

@@ -34,9 +34,15 @@ from .world import VehicleStates, World
 # Rays the KITTI car's own body and roof rack block, measured on the real HDL-64E scans in
 # shared/data/realdata (azimuth sectors without returns, per elevation band): (max elevation°, az from°, az to°).
 KITTI_EGO_MASK = (
-    (-23.0, -180.0, -150.0), (-23.0, -25.0, 15.0), (-23.0, 130.0, 180.0),
-    (-20.0, -180.0, -155.0), (-20.0, -75.0, -65.0), (-20.0, -12.0, 8.0), (-20.0, 155.0, 180.0),
-    (-17.0, -70.0, -60.0), (-17.0, 160.0, 180.0),
+    (-23.0, -180.0, -150.0),
+    (-23.0, -25.0, 15.0),
+    (-23.0, 130.0, 180.0),
+    (-20.0, -180.0, -155.0),
+    (-20.0, -75.0, -65.0),
+    (-20.0, -12.0, 8.0),
+    (-20.0, 155.0, 180.0),
+    (-17.0, -70.0, -60.0),
+    (-17.0, 160.0, 180.0),
 )
 GENERIC_EGO_MASK = ((-17.0, -180.0, -155.0), (-17.0, 155.0, 180.0))
 """A car body behind the sensor: the lowest beams looking back hit the roof and boot."""
@@ -128,8 +134,9 @@ def _rot_zyx(yaw: float, pitch: float, roll: float) -> np.ndarray:
     return rz @ ry @ rx
 
 
-def lidar_poses(world: World, track: PoseTrack, rig: SensorRig, states: VehicleStates | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
+def lidar_poses(
+    world: World, track: PoseTrack, rig: SensorRig, states: VehicleStates | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """LiDAR origins (N, 3) in world-local metres and rotations (N, 3, 3) sensor → world for every pose.
 
     The pose track is the IMU's path; the IMU rides ``rig.imu_height_m`` above the road with the body's
@@ -169,8 +176,9 @@ class LidarSimulator:
     ``render`` is the whole pipeline for one pose; ``render_track`` renders a drive (or every k-th frame).
     """
 
-    def __init__(self, world: World, rig: SensorRig = KITTI_RIG, model: SensorModel = SensorModel(),
-                 ground_range_m: float = 90.0) -> None:
+    def __init__(
+        self, world: World, rig: SensorRig = KITTI_RIG, model: SensorModel = SensorModel(), ground_range_m: float = 90.0
+    ) -> None:
         self.world = world
         self.rig = rig
         self.model = model
@@ -206,8 +214,9 @@ class LidarSimulator:
         """
         r = self.ground_range_m
         m = self._mosaic
-        if m is None or not (m[0] * TILE_M + r <= x <= (m[0] + m[2]) * TILE_M - r
-                             and m[1] * TILE_M + r <= y <= (m[1] + m[2]) * TILE_M - r):
+        if m is None or not (
+            m[0] * TILE_M + r <= x <= (m[0] + m[2]) * TILE_M - r and m[1] * TILE_M + r <= y <= (m[1] + m[2]) * TILE_M - r
+        ):
             nt = int(np.ceil(2 * (r + TILE_M) / TILE_M))
             tx0 = int(np.floor(x / TILE_M)) - nt // 2
             ty0 = int(np.floor(y / TILE_M)) - nt // 2
@@ -234,8 +243,8 @@ class LidarSimulator:
         need = (dy[:, None] ** 2 + dx[None, :] ** 2 <= (r + GROUND_CELL_M) ** 2) & ~filled
         for j, i in zip(*np.nonzero(need)):
             th, tm = self.world.ground_tile(tx0 + i, ty0 + j)
-            h[j * TILE_CELLS:(j + 1) * TILE_CELLS, i * TILE_CELLS:(i + 1) * TILE_CELLS] = th
-            mat[j * TILE_CELLS:(j + 1) * TILE_CELLS, i * TILE_CELLS:(i + 1) * TILE_CELLS] = tm
+            h[j * TILE_CELLS : (j + 1) * TILE_CELLS, i * TILE_CELLS : (i + 1) * TILE_CELLS] = th
+            mat[j * TILE_CELLS : (j + 1) * TILE_CELLS, i * TILE_CELLS : (i + 1) * TILE_CELLS] = tm
             filled[j, i] = True
         return tx0 * TILE_M, ty0 * TILE_M, nt * TILE_CELLS, h, mat
 
@@ -258,8 +267,9 @@ class LidarSimulator:
         kind = np.zeros(n, np.int8)  # 0 ground, 1 box, 2 cylinder, 3 ellipsoid
         index = np.full(n, -1, np.int64)
         prims = self._static.select(origin, self.beams.max_range_m, self.world.movers_at(t_s))
-        hits = _cast_objects(prims, origin, rot, (dx, dy, dz), t_best, self._slot, self.el, self.off,
-                             self.n_az, self.step, rng, self._zoff)
+        hits = _cast_objects(
+            prims, origin, rot, (dx, dy, dz), t_best, self._slot, self.el, self.off, self.n_az, self.step, rng, self._zoff
+        )
         for ray, t, _ in hits:
             if len(ray):
                 np.minimum.at(t_best, ray, t)
@@ -270,8 +280,7 @@ class LidarSimulator:
                 index[ray[win]] = owner[win]
         return self._sensor_model(origin, (dx, dy, dz), t_best, cell, kind, index, prims, rng)
 
-    def _ground(self, origin: np.ndarray, dx: np.ndarray, dy: np.ndarray, dz: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray]:
+    def _ground(self, origin: np.ndarray, dx: np.ndarray, dy: np.ndarray, dz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Distance (F,) float32 along each ray to the ground height field (inf where none within range),
         and the flat mosaic cell (F,) int32 each ray hit. Each ray starts at its laser's height
         (sensor origin + the laser's vertical offset)."""
@@ -353,8 +362,17 @@ class LidarSimulator:
         t = np.where(reach & (t <= t_max), t, f32(np.inf))
         return t, cell
 
-    def _sensor_model(self, origin: np.ndarray, d: tuple, t: np.ndarray, cell: np.ndarray, kind: np.ndarray,
-                      index: np.ndarray, prims: _Prims, rng: np.random.Generator) -> LidarScan:
+    def _sensor_model(
+        self,
+        origin: np.ndarray,
+        d: tuple,
+        t: np.ndarray,
+        cell: np.ndarray,
+        kind: np.ndarray,
+        index: np.ndarray,
+        prims: _Prims,
+        rng: np.random.Generator,
+    ) -> LidarScan:
         """Materials, incidence, vegetation, intensity, dropouts, noise → the reported points.
 
         Works on all free rays at once (misses have t = inf and drop out at the end), which is cheaper
@@ -376,8 +394,7 @@ class LidarSimulator:
         for k in (1, 2, 3):
             sel = np.flatnonzero(kind == k)
             if len(sel):
-                mk, ck, drop = prims.surface(k, index[sel], origin, d[0][sel], d[1][sel], d[2][sel], th[sel],
-                                             self._zoff[sel])
+                mk, ck, drop = prims.surface(k, index[sel], origin, d[0][sel], d[1][sel], d[2][sel], th[sel], self._zoff[sel])
                 mat[sel] = mk
                 cosi[sel] = ck
                 if drop is not None and drop.any():
@@ -385,12 +402,12 @@ class LidarSimulator:
         np.clip(cosi, f32(0.02), f32(1.0), out=cosi)
         u = rng.random(3 * n, dtype=f32)
         # Reflectance texture: triangular noise of unit variance (cheaper than Gaussian, looks the same).
-        tri = (u[:n] + u[n:2 * n] - f32(1.0)) * f32(2.449)
+        tri = (u[:n] + u[n : 2 * n] - f32(1.0)) * f32(2.449)
         refl = MATERIALS.reflectance[mat] * (f32(1.0) + MATERIALS.spread[mat] * tri)
         np.clip(refl, f32(0.005), f32(1.0), out=refl)
         r = np.maximum(th, f32(1.0))
         p_det = -np.expm1(-(refl * cosi) / (r * r * f32(m.signal_ref)))
-        keep = u[2 * n:] < p_det * f32(1.0 - m.random_loss)
+        keep = u[2 * n :] < p_det * f32(1.0 - m.random_loss)
         keep &= (th >= bt.min_range_m) & (th <= bt.max_range_m)  # inf fails here
         if glass is not None:
             keep[glass] &= rng.random(len(glass), dtype=f32) < f32(0.25)  # most window hits return nothing
@@ -410,12 +427,14 @@ class LidarSimulator:
         pts[:, 2] = self._dirs_t[2][sel] * rn + self._zoff[sel]
         pts[:, 3] = inten
         full = self.free[sel]
-        return LidarScan(points=pts, ring=(full // self.n_az).astype(np.uint8),
-                         column=(full % self.n_az).astype(np.uint16), material=mats)
+        return LidarScan(
+            points=pts, ring=(full // self.n_az).astype(np.uint8), column=(full % self.n_az).astype(np.uint16), material=mats
+        )
 
     # -- a drive ----------------------------------------------------------------------------------
-    def render_track(self, track: PoseTrack, indices: np.ndarray | None = None, seed: int | None = None,
-                     states: VehicleStates | None = None):
+    def render_track(
+        self, track: PoseTrack, indices: np.ndarray | None = None, seed: int | None = None, states: VehicleStates | None = None
+    ):
         """Yield (index, LidarScan) for the poses at ``indices`` (default: all) of ``track``.
 
         Scan i is seeded with (world seed or ``seed``, i), so rendering a subset (every k-th frame, only
@@ -444,8 +463,17 @@ class _Prims:
     ell_mat: np.ndarray
     ell_por: np.ndarray
 
-    def surface(self, k: int, idx: np.ndarray, origin: np.ndarray, dx: np.ndarray, dy: np.ndarray,
-                dz: np.ndarray, t: np.ndarray, zoff: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    def surface(
+        self,
+        k: int,
+        idx: np.ndarray,
+        origin: np.ndarray,
+        dx: np.ndarray,
+        dy: np.ndarray,
+        dz: np.ndarray,
+        t: np.ndarray,
+        zoff: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Material, |cos incidence| and a no-return mask (window glass, or None) of hits on primitives of kind
         ``k`` (1 box, 2 cylinder, 3 ellipsoid)."""
         f32 = np.float32
@@ -504,21 +532,39 @@ class _StaticPrims:
         esel = np.flatnonzero(np.hypot(*(w.ellipsoids.centre[:, :2] - o).T) < range_m + w.ellipsoids.r_xy)
         b = w.boxes
         boxes = Boxes(
-            np.vstack([b.centre[bsel], movers.centre]), np.vstack([b.half[bsel], movers.half]),
-            np.concatenate([b.yaw[bsel], movers.yaw]), np.concatenate([b.material[bsel], movers.material]),
-            np.concatenate([b.porosity[bsel], movers.porosity]), np.concatenate([b.volumetric[bsel], movers.volumetric]),
+            np.vstack([b.centre[bsel], movers.centre]),
+            np.vstack([b.half[bsel], movers.half]),
+            np.concatenate([b.yaw[bsel], movers.yaw]),
+            np.concatenate([b.material[bsel], movers.material]),
+            np.concatenate([b.porosity[bsel], movers.porosity]),
+            np.concatenate([b.volumetric[bsel], movers.volumetric]),
         )
         c, e = w.cylinders, w.ellipsoids
         return _Prims(
-            boxes=boxes, cyl_xy=c.xy[csel], cyl_z=np.column_stack([c.z0[csel], c.z1[csel]]), cyl_r=c.radius[csel],
-            cyl_mat=c.material[csel], ell_c=e.centre[esel], ell_r=np.column_stack([e.r_xy[esel], e.r_z[esel]]),
-            ell_mat=e.material[esel], ell_por=e.porosity[esel],
+            boxes=boxes,
+            cyl_xy=c.xy[csel],
+            cyl_z=np.column_stack([c.z0[csel], c.z1[csel]]),
+            cyl_r=c.radius[csel],
+            cyl_mat=c.material[csel],
+            ell_c=e.centre[esel],
+            ell_r=np.column_stack([e.r_xy[esel], e.r_z[esel]]),
+            ell_mat=e.material[esel],
+            ell_por=e.porosity[esel],
         )
 
 
 # -- object intersection ---------------------------------------------------------------------------
-def _candidates(az_lo: np.ndarray, az_hi: np.ndarray, full: np.ndarray, el_lo: np.ndarray, el_hi: np.ndarray,
-                el: np.ndarray, off: np.ndarray, n_az: int, step: float) -> tuple[np.ndarray, np.ndarray]:
+def _candidates(
+    az_lo: np.ndarray,
+    az_hi: np.ndarray,
+    full: np.ndarray,
+    el_lo: np.ndarray,
+    el_hi: np.ndarray,
+    el: np.ndarray,
+    off: np.ndarray,
+    n_az: int,
+    step: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """(ray index, primitive index) pairs whose ray can reach each primitive's angular footprint.
 
     az_lo/az_hi: (P,) sensor-frame azimuth interval (rad, az_lo ≤ az_hi, may exceed ±π); ``full``: (P,) the
@@ -575,9 +621,20 @@ def _angular_bounds(footprint, z_lo: np.ndarray, z_hi: np.ndarray, yaw_s: float,
     return a_lo, a_hi, full, el_lo - tilt - 0.002, el_hi + tilt + 0.002, d_min
 
 
-def _cast_objects(prims: _Prims, origin: np.ndarray, rot: np.ndarray, d: tuple, t_ground: np.ndarray,
-                  slot: np.ndarray, el: np.ndarray, off: np.ndarray, n_az: int, step: float,
-                  rng: np.random.Generator, zoff: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+def _cast_objects(
+    prims: _Prims,
+    origin: np.ndarray,
+    rot: np.ndarray,
+    d: tuple,
+    t_ground: np.ndarray,
+    slot: np.ndarray,
+    el: np.ndarray,
+    off: np.ndarray,
+    n_az: int,
+    step: float,
+    rng: np.random.Generator,
+    zoff: np.ndarray,
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Hits on boxes, cylinders and ellipsoids: [(free-ray index, distance, primitive index)] per kind.
 
     ``slot`` maps a full-grid ray to its position among the free (unblocked) rays, −1 if blocked; ``zoff``
@@ -612,9 +669,15 @@ def _cast_objects(prims: _Prims, origin: np.ndarray, rot: np.ndarray, d: tuple, 
         oy_l = -(-rel[:, 0] * s + rel[:, 1] * c)
         ex = np.maximum(np.abs(ox_l) - b.half[:, 0], 0)
         ey = np.maximum(np.abs(oy_l) - b.half[:, 1], 0)
-        ray, p = rays_for(_angular_bounds(
-            _box_footprint(rel[:, :2], corners, np.hypot(ex, ey), (ex == 0) & (ey == 0)),
-            rel[:, 2] - b.half[:, 2] - zmax, rel[:, 2] + b.half[:, 2], yaw_s, tilt))
+        ray, p = rays_for(
+            _angular_bounds(
+                _box_footprint(rel[:, :2], corners, np.hypot(ex, ey), (ex == 0) & (ey == 0)),
+                rel[:, 2] - b.half[:, 2] - zmax,
+                rel[:, 2] + b.half[:, 2],
+                yaw_s,
+                tilt,
+            )
+        )
         rdx, rdy, rdz = dx[ray], dy[ray], dz[ray]
         cp, sp = c.astype(f32)[p], s.astype(f32)[p]
         dl = (rdx * cp + rdy * sp, -rdx * sp + rdy * cp, rdz)
@@ -663,8 +726,7 @@ def _cast_objects(prims: _Prims, origin: np.ndarray, rot: np.ndarray, d: tuple, 
     if len(prims.ell_mat):
         rel = prims.ell_c - origin
         rxy, rz = prims.ell_r[:, 0], prims.ell_r[:, 1]
-        ray, p = rays_for(_angular_bounds(_circle_footprint(rel[:, :2], rxy), rel[:, 2] - rz - zmax, rel[:, 2] + rz,
-                                          yaw_s, tilt))
+        ray, p = rays_for(_angular_bounds(_circle_footprint(rel[:, :2], rxy), rel[:, 2] - rz - zmax, rel[:, 2] + rz, yaw_s, tilt))
         rdx, rdy = dx[ray], dy[ray]
         k = (rxy / rz).astype(f32)[p]
         ox, oy = (-rel[:, 0]).astype(f32)[p], (-rel[:, 1]).astype(f32)[p]

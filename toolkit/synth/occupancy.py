@@ -34,8 +34,7 @@ class Occupancy:
         size = np.ceil((hi + 20.0 - self.lo) / self.CELL).astype(int)
         self.grid = np.zeros((size[1], size[0]), np.uint8)
 
-    def _draw(self, pts: np.ndarray, pad_m: float, bit: Occupied,
-              draw: Callable[[np.ndarray, np.ndarray], object]) -> None:
+    def _draw(self, pts: np.ndarray, pad_m: float, bit: Occupied, draw: Callable[[np.ndarray, np.ndarray], object]) -> None:
         """Run ``draw(layer, pixel_points)`` on a small window around ``pts`` and OR ``bit`` into the grid."""
         lo = np.floor((pts.min(axis=0) - pad_m - self.lo) / self.CELL).astype(int) - 1
         hi = np.ceil((pts.max(axis=0) + pad_m - self.lo) / self.CELL).astype(int) + 2
@@ -46,14 +45,18 @@ class Occupancy:
         layer = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
         q = np.round(((pts - self.lo) / self.CELL - 0.5 - lo) * 8).astype(np.int32).reshape(-1, 1, 2)
         draw(layer, q)
-        win = self.grid[lo[1]:hi[1], lo[0]:hi[0]]
+        win = self.grid[lo[1] : hi[1], lo[0] : hi[0]]
         win |= layer * np.uint8(int(bit))
 
     def line(self, poly: np.ndarray, width_m: float, bit: Occupied) -> None:
         """Mark a band ``width_m`` (m) wide along the polyline ``poly`` (N, 2)."""
         w = max(1, round(width_m / self.CELL))
-        self._draw(np.asarray(poly, np.float64), width_m, bit,
-                   lambda img, q: cv2.polylines(img, [q], False, 1, thickness=w, lineType=cv2.LINE_8, shift=3))
+        self._draw(
+            np.asarray(poly, np.float64),
+            width_m,
+            bit,
+            lambda img, q: cv2.polylines(img, [q], False, 1, thickness=w, lineType=cv2.LINE_8, shift=3),
+        )
 
     def polygon(self, quad: np.ndarray, bit: Occupied) -> None:
         """Mark the filled polygon ``quad`` (K, 2)."""

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..geo import densify, interpolate_at, track_heading, utm_to_wgs84, arc_length
+from ..geo import arc_length, densify, interpolate_at, track_heading, utm_to_wgs84
 from ..track import PoseTrack
 from .kitti_writer import write_kitti_drive
 
@@ -62,8 +62,16 @@ def drive_along(centre: np.ndarray, rng: np.random.Generator, lane_offset_m: flo
     yaw = np.arctan2(tangent[:, 1], tangent[:, 0])
     latlon = utm_to_wgs84(xy, CRS)
     t_ns = START_NS + np.round(np.asarray(t) * 1e9).astype(np.int64)
-    return PoseTrack(t_ns=t_ns, xy=xy, yaw_rad=yaw, crs=CRS, heading_source="ins", latlon=latlon,
-                     alt_m=np.full(len(t_ns), 115.0), source="plain-drive")
+    return PoseTrack(
+        t_ns=t_ns,
+        xy=xy,
+        yaw_rad=yaw,
+        crs=CRS,
+        heading_source="ins",
+        latlon=latlon,
+        alt_m=np.full(len(t_ns), 115.0),
+        source="plain-drive",
+    )
 
 
 def clicks_along(centre: np.ndarray, rng: np.random.Generator, noise_m: float = 1.0) -> np.ndarray:

@@ -56,8 +56,9 @@ def bev_channels(ego_points: np.ndarray, grid: BevGrid = PAPER_GRID) -> tuple[np
     return bev, count.reshape(grid.shape)
 
 
-def bev_statistics(velo_points: np.ndarray, sensor_height_m: float = KITTI_SENSOR_HEIGHT_M,
-                   grid: BevGrid = PAPER_GRID) -> dict[str, float]:
+def bev_statistics(
+    velo_points: np.ndarray, sensor_height_m: float = KITTI_SENSOR_HEIGHT_M, grid: BevGrid = PAPER_GRID
+) -> dict[str, float]:
     """Scalar statistics of one scan, in the grid the model sees.
 
     Keys: occupied share of cells, mean points per occupied cell, mean intensity of occupied cells, ground
@@ -68,8 +69,14 @@ def bev_statistics(velo_points: np.ndarray, sensor_height_m: float = KITTI_SENSO
     bev, count = bev_channels(ego, grid)
     occ = count > 0
     z = ego[:, 2]
-    inside = ((ego[:, 0] >= grid.x_min_m) & (ego[:, 0] <= grid.x_max_m) & (ego[:, 1] >= grid.y_min_m)
-              & (ego[:, 1] <= grid.y_max_m) & (z >= grid.z_min_m) & (z <= grid.z_max_m))
+    inside = (
+        (ego[:, 0] >= grid.x_min_m)
+        & (ego[:, 0] <= grid.x_max_m)
+        & (ego[:, 1] >= grid.y_min_m)
+        & (ego[:, 1] <= grid.y_max_m)
+        & (z >= grid.z_min_m)
+        & (z <= grid.z_max_m)
+    )
     zi = z[inside]
     r = np.hypot(ego[inside, 0], ego[inside, 1])
     out = {
@@ -82,15 +89,18 @@ def bev_statistics(velo_points: np.ndarray, sensor_height_m: float = KITTI_SENSO
     for lo, hi in ((-0.5, 0.3), (0.3, 1.0), (1.0, 2.0), (2.0, 3.5)):
         out[f"height_{lo:g}_{hi:g}"] = float(((zi >= lo) & (zi < hi)).mean()) if len(zi) else 0.0
     # Density fall-off: points per m² of the grid area in each ring (area measured on the grid cells).
-    rr = np.hypot(*grid.to_metres(np.stack(np.meshgrid(np.arange(grid.width) + 0.5, np.arange(grid.height) + 0.5), -1)).transpose(2, 0, 1))
+    rr = np.hypot(
+        *grid.to_metres(np.stack(np.meshgrid(np.arange(grid.width) + 0.5, np.arange(grid.height) + 0.5), -1)).transpose(2, 0, 1)
+    )
     for lo, hi in ((4, 8), (8, 16), (16, 32)):
         area = ((rr >= lo) & (rr < hi)).sum() * grid.cell_m**2
         out[f"density_{lo}_{hi}m"] = float(((r >= lo) & (r < hi)).sum() / area)
     return out
 
 
-def bev_image(velo_points: np.ndarray, sensor_height_m: float = KITTI_SENSOR_HEIGHT_M, grid: BevGrid = PAPER_GRID,
-              scale: int = 2) -> np.ndarray:
+def bev_image(
+    velo_points: np.ndarray, sensor_height_m: float = KITTI_SENSOR_HEIGHT_M, grid: BevGrid = PAPER_GRID, scale: int = 2
+) -> np.ndarray:
     """A BGR uint8 preview (H·scale, W·scale, 3): red = height, green = intensity, blue = density; ego marked."""
     import cv2
 

@@ -67,8 +67,19 @@ class PrimitiveBuilder:
         self.cyl: list[tuple] = []
         self.ell: list[tuple] = []
 
-    def box(self, cx: float, cy: float, cz: float, hx: float, hy: float, hz: float, yaw: float, mat: int,
-            porosity: float = 0.0, volumetric: bool = False) -> None:
+    def box(
+        self,
+        cx: float,
+        cy: float,
+        cz: float,
+        hx: float,
+        hy: float,
+        hz: float,
+        yaw: float,
+        mat: int,
+        porosity: float = 0.0,
+        volumetric: bool = False,
+    ) -> None:
         """A box centred at (cx, cy, cz) with half extents (hx, hy, hz) m, turned ``yaw`` rad about z."""
         self.boxes.append((cx, cy, cz, hx, hy, hz, yaw, int(mat), porosity, volumetric))
 
@@ -76,8 +87,7 @@ class PrimitiveBuilder:
         """A vertical cylinder on axis (x, y) from z0 to z1 m, radius ``r`` m."""
         self.cyl.append((x, y, z0, z1, r, int(mat)))
 
-    def ellipsoid(self, cx: float, cy: float, cz: float, rxy: float, rz: float, mat: int,
-                  porosity: float = 0.0) -> None:
+    def ellipsoid(self, cx: float, cy: float, cz: float, rxy: float, rz: float, mat: int, porosity: float = 0.0) -> None:
         """A vertical-axis ellipsoid centred at (cx, cy, cz), radii ``rxy`` across and ``rz`` up (m)."""
         self.ell.append((cx, cy, cz, rxy, rz, int(mat), porosity))
 
@@ -87,8 +97,14 @@ class PrimitiveBuilder:
         c = np.array(self.cyl, np.float64).reshape(-1, 6)
         e = np.array(self.ell, np.float64).reshape(-1, 7)
         return (
-            Boxes(b[:, 0:3].copy(), b[:, 3:6].copy(), b[:, 6].copy(), b[:, 7].astype(np.uint8),
-                  b[:, 8].astype(np.float32), b[:, 9].astype(bool)),
+            Boxes(
+                b[:, 0:3].copy(),
+                b[:, 3:6].copy(),
+                b[:, 6].copy(),
+                b[:, 7].astype(np.uint8),
+                b[:, 8].astype(np.float32),
+                b[:, 9].astype(bool),
+            ),
             Cylinders(c[:, 0:2].copy(), c[:, 2].copy(), c[:, 3].copy(), c[:, 4].copy(), c[:, 5].astype(np.uint8)),
             Ellipsoids(e[:, 0:3].copy(), e[:, 3].copy(), e[:, 4].copy(), e[:, 5].astype(np.uint8), e[:, 6].astype(np.float32)),
         )

@@ -1,8 +1,8 @@
 """Whole synthetic recordings: render a drive through a world and write it, plus the clicked map.
 
-    world = world_from_track(track, "urban", seed=0)          # or world_from_network(net, drive, seed)
-    folder = write_synthetic_kitti(out, world, track, every=1)  # KITTI raw drive with LiDAR
-    paths = write_click_files(out / "clicks", world, "drive")  # *_hmi.csv, .geojson, .kml
+world = world_from_track(track, "urban", seed=0)          # or world_from_network(net, drive, seed)
+folder = write_synthetic_kitti(out, world, track, every=1)  # KITTI raw drive with LiDAR
+paths = write_click_files(out / "clicks", world, "drive")  # *_hmi.csv, .geojson, .kml
 """
 
 from __future__ import annotations
@@ -70,8 +70,9 @@ def write_synthetic_kitti(
             yield i, scan.points
 
     calib = KittiCalibration(lidar_in_imu_m=rig.lidar_in_imu_m)
-    return write_kitti_drive(base_dir, track, scans(), alt_m=alt, roll_rad=states.roll_rad,
-                             pitch_rad=states.pitch_rad, drive=drive, calib=calib)
+    return write_kitti_drive(
+        base_dir, track, scans(), alt_m=alt, roll_rad=states.roll_rad, pitch_rad=states.pitch_rad, drive=drive, calib=calib
+    )
 
 
 def write_click_files(out_dir: Path | str, world: World, stem: str, seed: int | None = None) -> dict[str, Path]:

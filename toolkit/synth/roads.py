@@ -195,8 +195,12 @@ def _keep_connected(nodes: np.ndarray, edges: list[tuple[int, int]], drop: np.nd
 
 
 def grid_network(
-    seed: int, size_m: tuple[float, float] = (900.0, 900.0), block_m: tuple[float, float] = (80.0, 160.0),
-    jitter_m: float = 6.0, drop_fraction: float = 0.12, origin_latlon: tuple[float, float] = KARLSRUHE_LATLON,
+    seed: int,
+    size_m: tuple[float, float] = (900.0, 900.0),
+    block_m: tuple[float, float] = (80.0, 160.0),
+    jitter_m: float = 6.0,
+    drop_fraction: float = 0.12,
+    origin_latlon: tuple[float, float] = KARLSRUHE_LATLON,
 ) -> RoadNetwork:
     """A city grid: blocks of ``block_m`` (min, max), slightly skewed, a few streets missing."""
     rng = np.random.default_rng([seed, 101])
@@ -232,15 +236,15 @@ def _bend(a: np.ndarray, b: np.ndarray, bow_m: float, rng: np.random.Generator, 
     pts = (1 - u) ** 2 * a + 2 * u * (1 - u) * ctrl + u**2 * b
     if wiggle_m > 0:
         k = rng.integers(2, 5)
-        w = sum(
-            rng.normal(0, wiggle_m / k) * np.sin(np.pi * (i + 1) * u[:, 0]) for i in range(k)
-        )
+        w = sum(rng.normal(0, wiggle_m / k) * np.sin(np.pi * (i + 1) * u[:, 0]) for i in range(k))
         pts = pts + normal * w[:, None]
     return densify(pts, 2.0)
 
 
 def curvy_network(
-    seed: int, size_m: tuple[float, float] = (900.0, 900.0), block_m: tuple[float, float] = (90.0, 170.0),
+    seed: int,
+    size_m: tuple[float, float] = (900.0, 900.0),
+    block_m: tuple[float, float] = (90.0, 170.0),
     origin_latlon: tuple[float, float] = KARLSRUHE_LATLON,
 ) -> RoadNetwork:
     """Old-town streets: a warped grid whose edges bow and wiggle; intersections at odd angles."""
@@ -268,7 +272,9 @@ def curvy_network(
 
 
 def rural_network(
-    seed: int, size_m: tuple[float, float] = (2500.0, 2500.0), n_nodes: int = 18,
+    seed: int,
+    size_m: tuple[float, float] = (2500.0, 2500.0),
+    n_nodes: int = 18,
     origin_latlon: tuple[float, float] = (48.80, 8.90),
 ) -> RoadNetwork:
     """Farm and forest tracks: a sparse tree of meandering 3–5 m tracks with a few loops."""
@@ -408,15 +414,20 @@ def route_drive(
     centre = centre[keep]
     # Stop candidates: the ends of edges (intersections) with a real turn or a junction.
     ends = np.cumsum([arc_length(lane_pieces[k])[-1] for k in range(len(lane_pieces))])[:-1]
-    v_max = (rng.uniform(8.5, 13.0) if net.kind == "urban" else rng.uniform(7.0, 14.0))
+    v_max = rng.uniform(8.5, 13.0) if net.kind == "urban" else rng.uniform(7.0, 14.0)
     stops = [float(s) for s in ends if rng.random() < stop_probability]
     track, stop_xy = time_path(path, v_max, start_ns, rate_hz, stops, rng, net)
     return Drive(track=track, path=path, centreline=centre, edge_sequence=[e for e, _ in seq], stops=stop_xy)
 
 
 def speed_profile(
-    path: np.ndarray, v_max: float, a_lat: float = 2.0, a_acc: float = 1.2, a_dec: float = 2.0,
-    stops_s: list[float] | None = None, step_m: float = 0.5,
+    path: np.ndarray,
+    v_max: float,
+    a_lat: float = 2.0,
+    a_acc: float = 1.2,
+    a_dec: float = 2.0,
+    stops_s: list[float] | None = None,
+    step_m: float = 0.5,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Speed (m/s) at arc lengths (m) every ``step_m`` along ``path``: curve-, acceleration- and stop-limited.
 
@@ -445,8 +456,13 @@ def speed_profile(
 
 
 def time_path(
-    path: np.ndarray, v_max: float, start_ns: int, rate_hz: float, stops_s: list[float],
-    rng: np.random.Generator, net: RoadNetwork,
+    path: np.ndarray,
+    v_max: float,
+    start_ns: int,
+    rate_hz: float,
+    stops_s: list[float],
+    rng: np.random.Generator,
+    net: RoadNetwork,
 ) -> tuple[PoseTrack, np.ndarray]:
     """Sample a path at ``rate_hz`` under :func:`speed_profile`; stops last 1–6 s. UTM via the network origin."""
     s, v = speed_profile(path, v_max, stops_s=stops_s)
@@ -481,8 +497,14 @@ def time_path(
     latlon = utm_to_wgs84(utm, crs)
     t_ns = start_ns + np.round(frames * 1e9).astype(np.int64)
     track = PoseTrack(
-        t_ns=t_ns, xy=utm, yaw_rad=yaw, crs=crs, heading_source="ins", latlon=latlon,
-        alt_m=np.full(len(t_ns), np.nan), source="synthetic drive",
+        t_ns=t_ns,
+        xy=utm,
+        yaw_rad=yaw,
+        crs=crs,
+        heading_source="ins",
+        latlon=latlon,
+        alt_m=np.full(len(t_ns), np.nan),
+        source="synthetic drive",
         meta={"v_max_mps": float(v_max), "rate_hz": rate_hz},
     )
     stop_xy = interpolate_at(path, np.array(stops_s)) if stops_s else np.zeros((0, 2))

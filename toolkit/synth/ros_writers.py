@@ -107,7 +107,13 @@ class _Messages:
         if self.ros1:
             names, formats, offsets, step, scale = ["x", "y", "z", "i"], ["<f4"] * 4, [0, 4, 8, 12], 16, 1.0
         else:
-            names, formats, offsets, step, scale = ["x", "y", "z", "intensity", "ring"], ["<f4"] * 4 + ["<u2"], [0, 4, 8, 12, 16], 20, 255.0
+            names, formats, offsets, step, scale = (
+                ["x", "y", "z", "intensity", "ring"],
+                ["<f4"] * 4 + ["<u2"],
+                [0, 4, 8, 12, 16],
+                20,
+                255.0,
+            )
         rec = np.zeros(n, np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": step}))
         for k, name in enumerate(names[:4]):
             rec[name] = scan.points[:, k] * (scale if k == 3 else 1.0)
@@ -118,37 +124,56 @@ class _Messages:
             for name, off in zip(names, offsets)
         ]
         return self.t["sensor_msgs/msg/PointCloud2"](
-            header=self.header(scan.t_ns, "velo_link"), height=1, width=n, fields=fields, is_bigendian=False,
-            point_step=step, row_step=step * n, data=rec.view(np.uint8).ravel(), is_dense=bool(np.isfinite(scan.points).all()),
+            header=self.header(scan.t_ns, "velo_link"),
+            height=1,
+            width=n,
+            fields=fields,
+            is_bigendian=False,
+            point_step=step,
+            row_step=step * n,
+            data=rec.view(np.uint8).ravel(),
+            is_dense=bool(np.isfinite(scan.points).all()),
         )
 
     def fix(self, t_ns: int, lat: float, lon: float, alt: float):
         status = self.t["sensor_msgs/msg/NavSatStatus"](status=2, service=1)  # GBAS fix (RTK), GPS
         return self.t["sensor_msgs/msg/NavSatFix"](
-            header=self.header(t_ns, "imu_link"), status=status, latitude=float(lat), longitude=float(lon),
-            altitude=float(alt), position_covariance=np.diag([0.02**2] * 3).ravel(), position_covariance_type=2,
+            header=self.header(t_ns, "imu_link"),
+            status=status,
+            latitude=float(lat),
+            longitude=float(lon),
+            altitude=float(alt),
+            position_covariance=np.diag([0.02**2] * 3).ravel(),
+            position_covariance_type=2,
         )
 
     def imu(self, t_ns: int, q, yaw_rate: float):
         cov = np.zeros(9)
         return self.t["sensor_msgs/msg/Imu"](
-            header=self.header(t_ns, "imu_link"), orientation=self.quat(q), orientation_covariance=cov,
-            angular_velocity=self.vec3((0.0, 0.0, yaw_rate)), angular_velocity_covariance=cov,
-            linear_acceleration=self.vec3((0.0, 0.0, 9.81)), linear_acceleration_covariance=cov,
+            header=self.header(t_ns, "imu_link"),
+            orientation=self.quat(q),
+            orientation_covariance=cov,
+            angular_velocity=self.vec3((0.0, 0.0, yaw_rate)),
+            angular_velocity_covariance=cov,
+            linear_acceleration=self.vec3((0.0, 0.0, 9.81)),
+            linear_acceleration_covariance=cov,
         )
 
     def tf_static(self, t_ns: int, extrinsics: Extrinsics):
         def tf(parent, child, trans, q):
             return self.t["geometry_msgs/msg/TransformStamped"](
-                header=self.header(t_ns, parent), child_frame_id=child,
+                header=self.header(t_ns, parent),
+                child_frame_id=child,
                 transform=self.t["geometry_msgs/msg/Transform"](translation=self.vec3(trans), rotation=self.quat(q)),
             )
 
         r = np.asarray(extrinsics.rotation, np.float64)
-        return self.t["tf2_msgs/msg/TFMessage"](transforms=[
-            tf("base_link", "imu_link", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)),
-            tf("imu_link", "velo_link", extrinsics.translation_m, _quat_from_matrix(r)),
-        ])
+        return self.t["tf2_msgs/msg/TFMessage"](
+            transforms=[
+                tf("base_link", "imu_link", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)),
+                tf("imu_link", "velo_link", extrinsics.translation_m, _quat_from_matrix(r)),
+            ]
+        )
 
 
 @dataclass(frozen=True)
@@ -190,7 +215,10 @@ def recording_messages(
 
 
 def write_mcap(
-    path: Path | str, track: PoseTrack, scans: Iterable[SensorScan], extrinsics: Extrinsics = Extrinsics(),
+    path: Path | str,
+    track: PoseTrack,
+    scans: Iterable[SensorScan],
+    extrinsics: Extrinsics = Extrinsics(),
     attitude: Attitude | None = None,
 ) -> Path:
     """A ROS 2 MCAP (CDR, zstd chunks, indexed) with the kitti2bag topics."""
@@ -218,7 +246,10 @@ def write_mcap(
 
 
 def write_bag(
-    path: Path | str, track: PoseTrack, scans: Iterable[SensorScan], extrinsics: Extrinsics = Extrinsics(),
+    path: Path | str,
+    track: PoseTrack,
+    scans: Iterable[SensorScan],
+    extrinsics: Extrinsics = Extrinsics(),
     attitude: Attitude | None = None,
 ) -> Path:
     """A ROS1 bag (v2.0, lz4 chunks) in the kitti2bag layout, via rosbags' writer."""

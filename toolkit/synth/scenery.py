@@ -28,7 +28,16 @@ def add_car(b: PrimitiveBuilder, x: float, y: float, z: float, yaw: float, half:
     cab_h = 2 * hh + 0.15 - body_top
     f = np.array([np.cos(yaw), np.sin(yaw)])
     c = np.array([x, y]) - f * 0.12 * hl
-    b.box(c[0], c[1], z + body_top + cab_h / 2, 0.55 * hl, 0.9 * hw, cab_h / 2, yaw, Mat.CAR if mat != Mat.CAR_DARK else Mat.CAR_DARK)
+    b.box(
+        c[0],
+        c[1],
+        z + body_top + cab_h / 2,
+        0.55 * hl,
+        0.9 * hw,
+        cab_h / 2,
+        yaw,
+        Mat.CAR if mat != Mat.CAR_DARK else Mat.CAR_DARK,
+    )
 
 
 def car_dims(rng: np.random.Generator) -> np.ndarray:
@@ -51,8 +60,15 @@ def add_tree(b: PrimitiveBuilder, x: float, y: float, z: float, rng: np.random.G
     b.cylinder(x, y, z, z + trunk_h + 0.8, r_trunk, Mat.BARK)
     rxy = rng.uniform(1.6, 3.4) * scale
     rz = rxy * rng.uniform(0.8, 1.3)
-    b.ellipsoid(x + rng.normal(0, 0.2), y + rng.normal(0, 0.2), z + trunk_h + 0.75 * rz, rxy, rz, Mat.FOLIAGE,
-                porosity=rng.uniform(0.15, 0.4))
+    b.ellipsoid(
+        x + rng.normal(0, 0.2),
+        y + rng.normal(0, 0.2),
+        z + trunk_h + 0.75 * rz,
+        rxy,
+        rz,
+        Mat.FOLIAGE,
+        porosity=rng.uniform(0.15, 0.4),
+    )
 
 
 def _frames(poly: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -92,10 +108,19 @@ class RoadSide:
         return float(self.terrain.height(x, y))
 
 
-def place_box(rs: RoadSide, s_c: float, off: float, length: float, depth: float, height: float, mat: int,
-              z_lift: float = 0.0,
-              blockers: Occupied = Occupied.ROAD | Occupied.ROADSIDE | Occupied.EGO_PATH | Occupied.SOLID,
-              porosity: float = 0.0, volumetric: bool = False) -> bool:
+def place_box(
+    rs: RoadSide,
+    s_c: float,
+    off: float,
+    length: float,
+    depth: float,
+    height: float,
+    mat: int,
+    z_lift: float = 0.0,
+    blockers: Occupied = Occupied.ROAD | Occupied.ROADSIDE | Occupied.EGO_PATH | Occupied.SOLID,
+    porosity: float = 0.0,
+    volumetric: bool = False,
+) -> bool:
     """A box along the road at arc length ``s_c``, ``off`` m from the centre line (size in m, base ``z_lift`` m
     above the terrain); False (and nothing placed) if its footprint touches any of ``blockers``."""
     p, t, n = rs.at(s_c)
@@ -109,8 +134,9 @@ def place_box(rs: RoadSide, s_c: float, off: float, length: float, depth: float,
     return True
 
 
-def garden_clutter(rs: RoadSide, rng: np.random.Generator, s_lo: float, s_hi: float, d_lo: float, d_hi: float,
-                   density: float) -> None:
+def garden_clutter(
+    rs: RoadSide, rng: np.random.Generator, s_lo: float, s_hi: float, d_lo: float, d_hi: float, density: float
+) -> None:
     """Bushes, small trees, bins and garden walls between arc lengths ``s_lo``–``s_hi`` and ``d_lo``–``d_hi``
     m from the centre line; ``density`` per 6 m of road."""
     blockers = Occupied.ROAD | Occupied.ROADSIDE | Occupied.EGO_PATH | Occupied.SOLID | Occupied.SMALL_OBJECT
@@ -143,9 +169,16 @@ def city_block(rs: RoadSide, rng: np.random.Generator, line_m: float) -> None:
         length = rng.uniform(10.0, 30.0)
         depth = rng.uniform(10.0, 16.0)
         # place_box refuses a spot blocked by a side street or another road: that leaves a gap
-        place_box(rs, min(s + length / 2, total - 2), line_m + setback + rng.uniform(0, 0.6) + depth / 2, length,
-                  depth, max(5.0, h_mean + rng.normal(0, 2.5)), Mat.FACADE if rng.random() < 0.85 else Mat.WALL,
-                  -0.5)
+        place_box(
+            rs,
+            min(s + length / 2, total - 2),
+            line_m + setback + rng.uniform(0, 0.6) + depth / 2,
+            length,
+            depth,
+            max(5.0, h_mean + rng.normal(0, 2.5)),
+            Mat.FACADE if rng.random() < 0.85 else Mat.WALL,
+            -0.5,
+        )
         s += length + (rng.uniform(4.0, 12.0) if rng.random() < 0.15 else rng.uniform(0.0, 0.5))
 
 
@@ -161,11 +194,22 @@ def front_gardens(rs: RoadSide, rng: np.random.Generator, line_m: float) -> None
         s_c = min(s + length / 2, total - 1.5)
         if kind == "hedge":
             thick_m = rng.uniform(0.6, 1.2)
-            place_box(rs, s_c, line_m + 0.2 + thick_m / 2, length, thick_m, rng.uniform(1.0, 2.2), Mat.HEDGE, 0.1,
-                      boundary, 0.1, True)
+            place_box(
+                rs, s_c, line_m + 0.2 + thick_m / 2, length, thick_m, rng.uniform(1.0, 2.2), Mat.HEDGE, 0.1, boundary, 0.1, True
+            )
         elif kind == "fence":
-            place_box(rs, s_c, line_m + 0.25, length, 0.06, rng.uniform(0.9, 1.8), Mat.FENCE, 0.1, boundary,
-                      float(rng.choice([0.0, 0.3, 0.6])))
+            place_box(
+                rs,
+                s_c,
+                line_m + 0.25,
+                length,
+                0.06,
+                rng.uniform(0.9, 1.8),
+                Mat.FENCE,
+                0.1,
+                boundary,
+                float(rng.choice([0.0, 0.3, 0.6])),
+            )
         else:
             place_box(rs, s_c, line_m + 0.3, length, 0.25, rng.uniform(0.5, 1.2), Mat.WALL, 0.1, boundary)
         s += length + rng.uniform(2.5, 5.0)  # gate / driveway
@@ -175,8 +219,16 @@ def front_gardens(rs: RoadSide, rng: np.random.Generator, line_m: float) -> None
     while s < total - 4:
         length = rng.uniform(8.0, 15.0)
         depth = rng.uniform(8.0, 13.0)
-        place_box(rs, min(s + length / 2, total - 2), line_m + garden + rng.uniform(0, 2.0) + depth / 2, length,
-                  depth, max(4.0, h_mean + rng.normal(0, 1.5)), Mat.FACADE if rng.random() < 0.8 else Mat.WALL, -0.5)
+        place_box(
+            rs,
+            min(s + length / 2, total - 2),
+            line_m + garden + rng.uniform(0, 2.0) + depth / 2,
+            length,
+            depth,
+            max(4.0, h_mean + rng.normal(0, 1.5)),
+            Mat.FACADE if rng.random() < 0.8 else Mat.WALL,
+            -0.5,
+        )
         gap = rng.uniform(3.0, 9.0)
         garden_clutter(rs, rng, s + length, s + length + gap, line_m + 1.0, line_m + garden + depth, 1.5)
         s += length + gap
@@ -260,8 +312,7 @@ def parked_cars(rs: RoadSide, rng: np.random.Generator, parking_m: float) -> Non
             p, t, n = rs.at(sc)
             q = p + n * (w2 - parking_m / 2 + rng.normal(0, 0.12))
             yaw = float(np.arctan2(t[1], t[0])) + rng.normal(0, 0.03) + (np.pi if rng.random() < 0.5 and rs.side > 0 else 0.0)
-            if not rs.occ.any_blocked(rect_samples(q[0], q[1], half[0], half[1], yaw, 0.5),
-                                      Occupied.EGO_PATH | Occupied.SOLID):
+            if not rs.occ.any_blocked(rect_samples(q[0], q[1], half[0], half[1], yaw, 0.5), Occupied.EGO_PATH | Occupied.SOLID):
                 add_car(rs.b, q[0], q[1], rs.z(q[0], q[1]), yaw, half, car_material(rng))
                 rs.occ.polygon(rect(q[0], q[1], half[0], half[1], yaw), Occupied.SOLID)
         s += 2 * half[0] + rng.uniform(0.4, 3.0)
@@ -306,8 +357,7 @@ def hedgerow(rs: RoadSide, rng: np.random.Generator, edge_m: float) -> None:
             p, t, n = rs.at(chunk_s + cl / 2)
             c = p + n * (off + thick_m / 2 + rng.normal(0, 0.1))
             yaw = float(np.arctan2(t[1], t[0]))
-            if not rs.occ.any_blocked(rect_samples(c[0], c[1], cl / 2, thick_m / 2, yaw, 0.6),
-                                      Occupied.ROAD | Occupied.EGO_PATH):
+            if not rs.occ.any_blocked(rect_samples(c[0], c[1], cl / 2, thick_m / 2, yaw, 0.6), Occupied.ROAD | Occupied.EGO_PATH):
                 h = max(0.8, h_mean + rng.normal(0, 0.25))
                 z0 = rs.z(c[0], c[1])
                 rs.b.box(c[0], c[1], z0 + h / 2, cl / 2 + 0.4, thick_m / 2, h / 2, yaw, Mat.HEDGE, 0.12, True)
@@ -449,8 +499,9 @@ def _zebra_crossings(road: Road, rng: np.random.Generator, junctions: np.ndarray
     return out
 
 
-def populate(profile: str, seed: int, roads: list[Road], junctions: np.ndarray, drive_path: np.ndarray,
-             terrain: Terrain) -> tuple[Boxes, Cylinders, Ellipsoids, Movers, np.ndarray]:
+def populate(
+    profile: str, seed: int, roads: list[Road], junctions: np.ndarray, drive_path: np.ndarray, terrain: Terrain
+) -> tuple[Boxes, Cylinders, Ellipsoids, Movers, np.ndarray]:
     """Place every object along every road; returns the primitives, the movers and zebra crossings (C, 5).
 
     ``junctions`` (J, 3): x, y, radius (m); ``drive_path`` (N, 2) local m, kept clear of objects.

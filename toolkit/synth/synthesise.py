@@ -82,8 +82,14 @@ def synthesise(req: SynthRequest, progress: Progress | None = None) -> dict[str,
 
     try:
         drive_dir = write_synthetic_kitti(
-            kitti_base, world, track, every=req.every, keyframes_only=req.keyframes_only, drive=req.drive,
-            progress=tick, on_scan=keep_ring if set(req.formats) - {"kitti"} else None,
+            kitti_base,
+            world,
+            track,
+            every=req.every,
+            keyframes_only=req.keyframes_only,
+            drive=req.drive,
+            progress=tick,
+            on_scan=keep_ring if set(req.formats) - {"kitti"} else None,
         )
         if keep_kitti:
             out["kitti"] = drive_dir
@@ -106,7 +112,9 @@ def synthesise(req: SynthRequest, progress: Progress | None = None) -> dict[str,
             writers = {"mcap": (write_mcap, "_ros2.mcap"), "bag": (write_bag, "_ros1.bag")}
             for f in ros_formats:
                 writer, suffix = writers[f]
-                out[f] = writer(req.out / f"{req.name}{suffix}", full, scans(), Extrinsics(translation_m=rig.lidar_in_imu_m), attitude)
+                out[f] = writer(
+                    req.out / f"{req.name}{suffix}", full, scans(), Extrinsics(translation_m=rig.lidar_in_imu_m), attitude
+                )
     finally:
         if not keep_kitti:
             shutil.rmtree(kitti_base, ignore_errors=True)

@@ -106,8 +106,9 @@ class World:
         return h, m
 
     # -- vehicle ------------------------------------------------------------------------------
-    def vehicle_states(self, track: PoseTrack, wheelbase_m: float = 2.7, track_m: float = 1.6,
-                       body_motion_deg: float = 0.25) -> VehicleStates:
+    def vehicle_states(
+        self, track: PoseTrack, wheelbase_m: float = 2.7, track_m: float = 1.6, body_motion_deg: float = 0.25
+    ) -> VehicleStates:
         """Height of the road under each pose and the body's roll/pitch, signed like KITTI OXTS.
 
         The four wheels stand on the ground field (terrain, road camber, ruts), the body follows their plane
@@ -206,25 +207,48 @@ def world_from_network(net: RoadNetwork, drive: Drive, seed: int, extent_m: floa
     terrain = terrain_for(net.kind, seed)
     boxes, cyl, ell, movers, crossings = populate(net.kind, seed, roads, junc, drive.path, terrain)
     return World(
-        profile=net.kind, seed=seed, origin_xy=origin, crs=crs, roads=roads, junctions=junc,
-        crossings=crossings, terrain=terrain, boxes=boxes, cylinders=cyl, ellipsoids=ell, movers=movers,
-        drive_path=drive.path, drive_centreline=drive.centreline,
+        profile=net.kind,
+        seed=seed,
+        origin_xy=origin,
+        crs=crs,
+        roads=roads,
+        junctions=junc,
+        crossings=crossings,
+        terrain=terrain,
+        boxes=boxes,
+        cylinders=cyl,
+        ellipsoids=ell,
+        movers=movers,
+        drive_path=drive.path,
+        drive_centreline=drive.centreline,
         meta={"source": "network", "edges": int(near_drive.sum())},
     )
 
 
-def empty_world(origin_xy: tuple[float, float] = (456000.0, 5427000.0), crs: str = "EPSG:32632",
-                material: Mat = Mat.ASPHALT, seed: int = 0) -> World:
+def empty_world(
+    origin_xy: tuple[float, float] = (456000.0, 5427000.0), crs: str = "EPSG:32632", material: Mat = Mat.ASPHALT, seed: int = 0
+) -> World:
     """A flat, empty plane of one material at z = 0 (no roads, no relief, no objects), for sensor checks.
 
     Add primitives by assigning ``world.boxes`` / ``cylinders`` / ``ellipsoids`` before creating a
     :class:`~topotraj.toolkit.synth.lidar.LidarSimulator`.
     """
     return World(
-        profile="flat", seed=seed, origin_xy=np.asarray(origin_xy, np.float64), crs=crs, roads=[],
-        junctions=np.zeros((0, 3)), crossings=np.zeros((0, 5)), terrain=flat_terrain(), boxes=Boxes(),
-        cylinders=Cylinders(), ellipsoids=Ellipsoids(), movers=Movers(), drive_path=np.zeros((0, 2)),
-        drive_centreline=np.zeros((0, 2)), meta={"source": "empty", "material": int(material)},
+        profile="flat",
+        seed=seed,
+        origin_xy=np.asarray(origin_xy, np.float64),
+        crs=crs,
+        roads=[],
+        junctions=np.zeros((0, 3)),
+        crossings=np.zeros((0, 5)),
+        terrain=flat_terrain(),
+        boxes=Boxes(),
+        cylinders=Cylinders(),
+        ellipsoids=Ellipsoids(),
+        movers=Movers(),
+        drive_path=np.zeros((0, 2)),
+        drive_centreline=np.zeros((0, 2)),
+        meta={"source": "empty", "material": int(material)},
     )
 
 
@@ -344,7 +368,7 @@ def world_from_track(track: PoseTrack, profile: str = "urban", seed: int = 0, si
                 roads.append(Road(xy=densify(centre[lo:hi], 2.0), style=styles[sec_idx[k0]], name=f"drive{len(roads)}"))
             k0 = k1
         i = j
-    drive_centre = centre[owner_of][n_pre:n_pre + n_drive]
+    drive_centre = centre[owner_of][n_pre : n_pre + n_drive]
 
     junctions: list[tuple[float, float, float]] = []
     if kind == "urban":
@@ -421,8 +445,19 @@ def world_from_track(track: PoseTrack, profile: str = "urban", seed: int = 0, si
     terrain = terrain_for(profile, seed)
     boxes, cyl, ell, movers, crossings = populate(profile, seed, roads, junc, path, terrain)
     return World(
-        profile=profile, seed=seed, origin_xy=origin, crs=track.crs, roads=roads, junctions=junc,
-        crossings=crossings, terrain=terrain, boxes=boxes, cylinders=cyl, ellipsoids=ell, movers=movers,
-        drive_path=drive_path, drive_centreline=drive_centre,
+        profile=profile,
+        seed=seed,
+        origin_xy=origin,
+        crs=track.crs,
+        roads=roads,
+        junctions=junc,
+        crossings=crossings,
+        terrain=terrain,
+        boxes=boxes,
+        cylinders=cyl,
+        ellipsoids=ell,
+        movers=movers,
+        drive_path=drive_path,
+        drive_centreline=drive_centre,
         meta={"source": track.source or "pose track", "revisited_share": float(covered.mean())},
     )

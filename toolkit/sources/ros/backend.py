@@ -82,7 +82,7 @@ def header_stamp(data: bytes | memoryview, encoding: str) -> tuple[int, str]:
 
 
 def sniff_format(path: Path) -> str:
-    """"rosbag2" (folder), "rosbag1", "mcap" or "db3" from the path and the file's magic bytes."""
+    """ "rosbag2" (folder), "rosbag1", "mcap" or "db3" from the path and the file's magic bytes."""
     if path.is_dir():
         if (path / "metadata.yaml").exists():
             return "rosbag2"
@@ -106,9 +106,7 @@ def sniff_format(path: Path) -> str:
     )
 
 
-def _corrupt(
-    path: Path, topics: Iterable[str], n: int, err: BaseException, also: Iterable[str] = ()
-) -> SourceError:
+def _corrupt(path: Path, topics: Iterable[str], n: int, err: BaseException, also: Iterable[str] = ()) -> SourceError:
     what = ", ".join(sorted(topics)) or "all topics"
     others = sorted(set(also) - set(topics))
     with_others = f", in one pass with {', '.join(others)}" if others else ""
@@ -154,7 +152,7 @@ class Backend:
         raise NotImplementedError
 
     def raw_encoding(self, msg: RawMessage) -> str:
-        """"ros1" or "cdr": the byte layout of ``msg.data``."""
+        """ "ros1" or "cdr": the byte layout of ``msg.data``."""
         return self.encoding
 
     # -- one pass for several topics; reading messages back by location ------------------------
@@ -173,7 +171,7 @@ class Backend:
 
     @property
     def pass_order(self) -> str:
-        """"log": :meth:`pass_messages` yields each topic in log-time order (as :meth:`messages`);
+        """ "log": :meth:`pass_messages` yields each topic in log-time order (as :meth:`messages`);
         "file": in file order, which a stable sort by log time turns into the order of :meth:`messages`."""
         return "file" if self._mcap_chunks() is not None else "log"
 
@@ -430,9 +428,7 @@ class McapBackend(Backend):
                     f"({type(e).__name__}: {str(e) or 'end of file'}); the rest of the recording is lost"
                 )
                 if not self.allow_truncated:
-                    raise SourceError(
-                        f"{self.path}: {note}; repair it with `mcap recover`, or allow truncated files"
-                    ) from e
+                    raise SourceError(f"{self.path}: {note}; repair it with `mcap recover`, or allow truncated files") from e
                 if self.notes.get("truncated") != note:
                     self.notes["truncated"] = note
                     warnings.warn(f"{self.path}: {note}", stacklevel=3)

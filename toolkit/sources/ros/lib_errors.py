@@ -83,7 +83,18 @@ def rosbags_errors() -> RosbagsErrors:
     except ImportError:  # pragma: no cover - rosbags without apsw reads .db3 with the standard sqlite3
         pass
     read: tuple[type[Exception], ...] = (
-        AnyReaderError, Reader1Error, Reader2Error, TypesysError, SerdeError, OSError, ValueError, KeyError,
-        struct.error, AssertionError, *LZ4_ERRORS, *ZSTD_ERRORS, *sql,
+        AnyReaderError,
+        Reader1Error,
+        Reader2Error,
+        TypesysError,
+        SerdeError,
+        OSError,
+        ValueError,
+        KeyError,
+        struct.error,
+        AssertionError,
+        *LZ4_ERRORS,
+        *ZSTD_ERRORS,
+        *sql,
     )
     return RosbagsErrors(read=read, decode=(AnyReaderError, SerdeError, KeyError), close=(AnyReaderError, OSError, *sql))

@@ -263,7 +263,7 @@ class McapChunks:
                 yield from self._messages_indexed(k, chunk, entries, head)
             else:  # a chunk index without message indexes: decompress it and walk its records
                 buf = self._whole(k)
-                for off, cid, log, start, size in _walk(buf):
+                for _off, cid, log, start, size in _walk(buf):
                     if cid in wanted:
                         part = cid in head and size > HEAD_BYTES
                         data = bytes(buf[start : start + (HEAD_BYTES if part else size)])
@@ -312,8 +312,7 @@ class McapChunks:
             raise McapChunkError(f"the chunk at byte {chunk.start} cannot be decompressed ({e})") from e
         if len(buf) != chunk.uncompressed_size:
             raise McapChunkError(
-                f"the chunk at byte {chunk.start} decompresses to {len(buf)} bytes, its header says "
-                f"{chunk.uncompressed_size}"
+                f"the chunk at byte {chunk.start} decompresses to {len(buf)} bytes, its header says {chunk.uncompressed_size}"
             )
         if crc and zlib.crc32(buf) != crc:
             raise McapChunkError(f"the chunk at byte {chunk.start} fails its CRC check")
@@ -330,9 +329,7 @@ class McapChunks:
         if off < 0 or loc.start + loc.size > len(buf):
             raise McapChunkError(f"a message at byte {loc.start} reaches past the end of its chunk")
         op, length, channel, _, log, _ = _MSG.unpack_from(buf, off)
-        if op != OP_MESSAGE or channel != loc.channel or length != loc.size + 22 or (
-            log_time is not None and log != log_time
-        ):
+        if op != OP_MESSAGE or channel != loc.channel or length != loc.size + 22 or (log_time is not None and log != log_time):
             raise McapChunkError(f"byte {off} of chunk {loc.chunk} is not the message indexed there")
         return memoryview(buf)[loc.start : loc.start + loc.size]
 

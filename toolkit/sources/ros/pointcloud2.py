@@ -23,7 +23,14 @@ from ...errors import InputFormatError
 # sensor_msgs/PointField datatype constants → numpy type codes (byte order added per cloud).
 POINTFIELD_TYPES: dict[int, str] = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 POINTFIELD_NAMES: dict[int, str] = {
-    1: "INT8", 2: "UINT8", 3: "INT16", 4: "UINT16", 5: "INT32", 6: "UINT32", 7: "FLOAT32", 8: "FLOAT64",
+    1: "INT8",
+    2: "UINT8",
+    3: "INT16",
+    4: "UINT16",
+    5: "INT32",
+    6: "UINT32",
+    7: "FLOAT32",
+    8: "FLOAT64",
 }
 
 INTENSITY_NAMES: tuple[str, ...] = ("intensity", "i", "reflectivity", "reflectance")
@@ -161,9 +168,7 @@ def cloud_view(msg: Any) -> np.ndarray:
     if height * width == 0:
         return np.zeros((height, width), dtype=dtype)
     if point_step <= 0:
-        raise InputFormatError(
-            f"PointCloud2 has point_step {point_step} for {height}×{width} points; the message is corrupt"
-        )
+        raise InputFormatError(f"PointCloud2 has point_step {point_step} for {height}×{width} points; the message is corrupt")
     if height == 1 or row_step == 0:
         row_step = width * point_step  # row_step is irrelevant for one row; some writers leave it 0
     if row_step < width * point_step:
@@ -181,9 +186,7 @@ def cloud_view(msg: Any) -> np.ndarray:
 
 
 # -- decoding ---------------------------------------------------------------------------------
-def decode_pointcloud2(
-    msg: Any, columns: Sequence[str] | None = None, *, drop_nonfinite: bool = True
-) -> dict[str, np.ndarray]:
+def decode_pointcloud2(msg: Any, columns: Sequence[str] | None = None, *, drop_nonfinite: bool = True) -> dict[str, np.ndarray]:
     """Columns of a PointCloud2 as flat arrays in the field's own dtype (native byte order).
 
     Args:
@@ -273,9 +276,7 @@ def guess_intensity(
     if kind in "iu":
         top = float(np.iinfo(np.dtype(POINTFIELD_TYPES[f.datatype])).max)
         return IntensitySpec(chosen, top, sensor, f"{POINTFIELD_NAMES[f.datatype]} range")
-    return IntensitySpec(
-        chosen, 1.0, sensor, "float intensity of an unknown sensor assumed in [0, 1]; set intensity_max if not"
-    )
+    return IntensitySpec(chosen, 1.0, sensor, "float intensity of an unknown sensor assumed in [0, 1]; set intensity_max if not")
 
 
 def pointcloud2_to_xyzi(

@@ -101,33 +101,74 @@ def clean_stamps(
 
 # -- what the metadata pass keeps of each pose-topic message (decoded once, in the pass) -----------
 def _row_navsatfix(raw: RawMessage, m: Any) -> tuple:
-    return (stamp_ns(m.header.stamp), raw.log_ns, frame_name(m.header.frame_id), m.latitude, m.longitude,
-            m.altitude, int(m.status.status))
+    return (
+        stamp_ns(m.header.stamp),
+        raw.log_ns,
+        frame_name(m.header.frame_id),
+        m.latitude,
+        m.longitude,
+        m.altitude,
+        int(m.status.status),
+    )
 
 
 def _row_imu(raw: RawMessage, m: Any) -> tuple:
     q = m.orientation
-    return (stamp_ns(m.header.stamp), raw.log_ns, frame_name(m.header.frame_id), q.x, q.y, q.z, q.w,
-            float(m.orientation_covariance[0]))
+    return (
+        stamp_ns(m.header.stamp),
+        raw.log_ns,
+        frame_name(m.header.frame_id),
+        q.x,
+        q.y,
+        q.z,
+        q.w,
+        float(m.orientation_covariance[0]),
+    )
 
 
 def _row_odometry(raw: RawMessage, m: Any) -> tuple:
     p, q = m.pose.pose.position, m.pose.pose.orientation
-    return (stamp_ns(m.header.stamp), raw.log_ns, frame_name(m.header.frame_id), frame_name(m.child_frame_id),
-            p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+    return (
+        stamp_ns(m.header.stamp),
+        raw.log_ns,
+        frame_name(m.header.frame_id),
+        frame_name(m.child_frame_id),
+        p.x,
+        p.y,
+        p.z,
+        q.x,
+        q.y,
+        q.z,
+        q.w,
+    )
 
 
 def _row_tf(raw: RawMessage, m: Any) -> tuple:
     out = []
     for ts in m.transforms:
         tr, q = ts.transform.translation, ts.transform.rotation
-        out.append((stamp_ns(ts.header.stamp), frame_name(ts.header.frame_id), frame_name(ts.child_frame_id),
-                    tr.x, tr.y, tr.z, q.x, q.y, q.z, q.w))
+        out.append(
+            (
+                stamp_ns(ts.header.stamp),
+                frame_name(ts.header.frame_id),
+                frame_name(ts.child_frame_id),
+                tr.x,
+                tr.y,
+                tr.z,
+                q.x,
+                q.y,
+                q.z,
+                q.w,
+            )
+        )
     return (raw.log_ns, out)
 
 
 ROW_EXTRACTORS: dict[str, Callable[[RawMessage, Any], tuple]] = {
-    NAVSATFIX: _row_navsatfix, IMU: _row_imu, ODOMETRY: _row_odometry, TFMESSAGE: _row_tf
+    NAVSATFIX: _row_navsatfix,
+    IMU: _row_imu,
+    ODOMETRY: _row_odometry,
+    TFMESSAGE: _row_tf,
 }
 """Message type → (raw message, decoded message) → the row the pass keeps of it."""
 
@@ -148,8 +189,15 @@ class FixRows:
     @classmethod
     def from_rows(cls, rows: list[tuple]) -> FixRows:
         a = np.array([r[3:] for r in rows], dtype=np.float64).reshape(-1, 4)
-        return cls(_ints(rows, 0), _ints(rows, 1), first_frame([r[2] for r in rows]), a[:, 0], a[:, 1], a[:, 2],
-                   np.array([r[6] for r in rows], dtype=np.int64))
+        return cls(
+            _ints(rows, 0),
+            _ints(rows, 1),
+            first_frame([r[2] for r in rows]),
+            a[:, 0],
+            a[:, 1],
+            a[:, 2],
+            np.array([r[6] for r in rows], dtype=np.int64),
+        )
 
 
 @dataclass(frozen=True)
@@ -182,8 +230,14 @@ class OdomRows:
     @classmethod
     def from_rows(cls, rows: list[tuple]) -> OdomRows:
         a = np.array([r[4:] for r in rows], dtype=np.float64).reshape(-1, 7)
-        return cls(_ints(rows, 0), _ints(rows, 1), first_frame([r[2] for r in rows]),
-                   first_frame([r[3] for r in rows]), a[:, :3], a[:, 3:])
+        return cls(
+            _ints(rows, 0),
+            _ints(rows, 1),
+            first_frame([r[2] for r in rows]),
+            first_frame([r[3] for r in rows]),
+            a[:, :3],
+            a[:, 3:],
+        )
 
 
 @dataclass(frozen=True)
@@ -201,8 +255,14 @@ class TfRows:
     def from_rows(cls, rows: list[tuple]) -> TfRows:
         flat = [(tr, log_ns) for log_ns, transforms in rows for tr in transforms]
         a = np.array([tr[3:] for tr, _ in flat], dtype=np.float64).reshape(-1, 7)
-        return cls(np.array([tr[0] for tr, _ in flat], dtype=np.int64), np.array([log for _, log in flat], dtype=np.int64),
-                   [tr[1] for tr, _ in flat], [tr[2] for tr, _ in flat], a[:, :3], a[:, 3:])
+        return cls(
+            np.array([tr[0] for tr, _ in flat], dtype=np.int64),
+            np.array([log for _, log in flat], dtype=np.int64),
+            [tr[1] for tr, _ in flat],
+            [tr[2] for tr, _ in flat],
+            a[:, :3],
+            a[:, 3:],
+        )
 
 
 def _ints(rows: list[tuple], k: int) -> np.ndarray:
@@ -428,8 +488,7 @@ def imu_yaw(
     span = 1_000_000_000  # 1 s of slack around the IMU stamps
     if t_ns[-1] < t_imu[0] - span or t_ns[0] > t_imu[-1] + span:
         return None, (
-            f"track: {imu_topic} stamps ({t_imu[0]}..{t_imu[-1]} ns) do not overlap the pose stamps "
-            f"({t_ns[0]}..{t_ns[-1]} ns)"
+            f"track: {imu_topic} stamps ({t_imu[0]}..{t_imu[-1]} ns) do not overlap the pose stamps ({t_ns[0]}..{t_ns[-1]} ns)"
         )
     yaw = np.unwrap(np.arctan2(rot[:, 1, 0], rot[:, 0, 0]))
     out = wrap_angle(np.interp((t_ns - t_imu[0]).astype(np.float64), (t_imu - t_imu[0]).astype(np.float64), yaw))

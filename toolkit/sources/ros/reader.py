@@ -161,9 +161,7 @@ class RosRecording:
         name = self.path.name if self.path.is_dir() else self.path.stem
         self._info = SourceInfo(name=name, kind=self.kind, notes={"format": self.kind, **backend_notes})
         notes = self._info.notes
-        chosen = choose_topics(
-            self.path, self.topics, notes, lidar_topic=lidar_topic, pose_topic=pose_topic, imu_topic=imu_topic
-        )
+        chosen = choose_topics(self.path, self.topics, notes, lidar_topic=lidar_topic, pose_topic=pose_topic, imu_topic=imu_topic)
         self.lidar_topic, self.imu_topic = chosen.lidar, chosen.imu
         self.tf_topic, self.tf_static_topic = chosen.tf, chosen.tf_static
         self._pose_candidates = chosen.pose_candidates
@@ -267,7 +265,7 @@ class RosRecording:
 
     # -- topics -------------------------------------------------------------------------------
     def topic_listing(self, limit: int = 20) -> str:
-        """"/a (Type, 12), /b (Type, 3), …" for error messages."""
+        """ "/a (Type, 12), /b (Type, 3), …" for error messages."""
         return topic_listing(self.topics, limit)
 
     def _open(self) -> Backend:
@@ -407,7 +405,13 @@ class RosRecording:
         imu = ImuRows.from_rows(self._topic_rows(self.imu_topic)) if self.imu_topic else None
         yaw, heading = imu_yaw(imu, self.imu_topic, fixes.t_ns, vehicle, self._static_transform)
         track = gnss_track(
-            fixes, yaw, heading, topic=topic, imu_topic=self.imu_topic, source=self.kind, frame=self.frame,
+            fixes,
+            yaw,
+            heading,
+            topic=topic,
+            imu_topic=self.imu_topic,
+            source=self.kind,
+            frame=self.frame,
             static=self._static_transform if self.use_calib else None,
         )
         return track, vehicle
@@ -428,9 +432,7 @@ class RosRecording:
         frame = frame_name(msg.header.frame_id)
         try:
             spec = self._intensity(msg)
-            dec = pointcloud2_to_xyzi(
-                msg, spec, drop_zero=self.drop_zero_points, transform=self._lidar_to_ego(frame)
-            )
+            dec = pointcloud2_to_xyzi(msg, spec, drop_zero=self.drop_zero_points, transform=self._lidar_to_ego(frame))
         except InputFormatError as e:
             raise InputFormatError(f"{self.path}: PointCloud2 message {pos} on {self.lidar_topic}: {e}") from e
         st = self._stats

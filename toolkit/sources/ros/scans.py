@@ -63,8 +63,7 @@ def make_scan_index(
     dup = int(np.count_nonzero(np.diff(np.sort(t_ns)) == 0))
     if back or dup:
         notes["scan_stamp_order"] = (
-            f"{back} scans are stamped earlier than the one before and {dup} share a stamp; scans keep their "
-            "message order"
+            f"{back} scans are stamped earlier than the one before and {dup} share a stamp; scans keep their message order"
         )
     located = bool(locs) and all(loc is not None for loc in locs)
     return ScanIndex(log_ns, t_ns, frames, list(locs) if located else None)  # type: ignore[arg-type]

@@ -119,7 +119,9 @@ def _first_scan(rec: RosRecording) -> dict:
         "points_kept": int(len(pts)),
         "intensity": rec.info.notes.get("intensity"),
         "extrinsics": rec.info.notes.get("lidar_extrinsics", {}).get(msg.header.frame_id.lstrip("/")),
-        "ego_extent_m": None if len(pts) == 0 else {
+        "ego_extent_m": None
+        if len(pts) == 0
+        else {
             "min": [round(float(v), 3) for v in pts[:, :3].min(0)],
             "max": [round(float(v), 3) for v in pts[:, :3].max(0)],
         },

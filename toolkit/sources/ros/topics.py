@@ -23,7 +23,7 @@ POSE_TYPES = {NAVSATFIX: "navsatfix", TFMESSAGE: "tf", ODOMETRY: "odometry"}
 
 
 def topic_listing(topics: Mapping[str, TopicInfo], limit: int = 20) -> str:
-    """"/a (Type, 12), /b (Type, 3), …" for error messages: at most ``limit`` topics, sorted by name."""
+    """ "/a (Type, 12), /b (Type, 3), …" for error messages: at most ``limit`` topics, sorted by name."""
     items = [f"{t} ({i.msgtype.split('/')[-1]}, {i.count})" for t, i in sorted(topics.items())]
     if not items:
         return "none"

@@ -30,36 +30,6 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     return r
 
 
-def matrix_to_quat(r: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotation matrices → (..., 4) unit quaternions x, y, z, w with w ≥ 0."""
-    r = np.asarray(r, dtype=np.float64)
-    m = r.reshape(-1, 3, 3)
-    out = np.empty((len(m), 4))
-    for i, a in enumerate(m):  # few matrices (static frames); clarity over speed
-        t = np.trace(a)
-        if t > 0:
-            s = 2.0 * np.sqrt(t + 1.0)
-            q = [(a[2, 1] - a[1, 2]) / s, (a[0, 2] - a[2, 0]) / s, (a[1, 0] - a[0, 1]) / s, 0.25 * s]
-        else:
-            k = int(np.argmax(np.diag(a)))
-            i1, i2 = (k + 1) % 3, (k + 2) % 3
-            s = 2.0 * np.sqrt(1.0 + a[k, k] - a[i1, i1] - a[i2, i2])
-            q = [0.0, 0.0, 0.0, (a[i2, i1] - a[i1, i2]) / s]
-            q[k] = 0.25 * s
-            q[i1] = (a[i1, k] + a[k, i1]) / s
-            q[i2] = (a[i2, k] + a[k, i2]) / s
-        q = np.asarray(q)
-        out[i] = q if q[3] >= 0 else -q
-    return out.reshape(r.shape[:-2] + (4,))
-
-
-def yaw_from_quat(q: np.ndarray) -> np.ndarray:
-    """(..., 4) x, y, z, w → heading of the body x axis in rad, 0 = world x (east in ENU), CCW positive."""
-    q = np.asarray(q, dtype=np.float64)
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.arctan2(2.0 * (w * z + x * y), w * w + x * x - y * y - z * z)
-
-
 def make_transform(translation: np.ndarray, quat: np.ndarray) -> np.ndarray:
     """(..., 3) translation and (..., 4) quaternion → (..., 4, 4) homogeneous transforms."""
     translation = np.asarray(translation, dtype=np.float64)
@@ -90,9 +60,7 @@ def lidar_to_ego(t_vl: np.ndarray, sensor_height_m: float) -> tuple[np.ndarray, 
 
 def rpy_deg(r: np.ndarray) -> np.ndarray:
     """(3,) roll, pitch, yaw in degrees (ZYX) of a 3 × 3 rotation matrix."""
-    return np.degrees(
-        [np.arctan2(r[2, 1], r[2, 2]), np.arcsin(np.clip(-r[2, 0], -1, 1)), np.arctan2(r[1, 0], r[0, 0])]
-    )
+    return np.degrees([np.arctan2(r[2, 1], r[2, 2]), np.arcsin(np.clip(-r[2, 0], -1, 1)), np.arctan2(r[1, 0], r[0, 0])])
 
 
 def lidar_extrinsics(
