@@ -4,7 +4,7 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 
-.PHONY: setup test demo bench clean
+.PHONY: setup test lint typecheck demo bench clean
 
 setup: $(STAMP)
 
@@ -16,8 +16,19 @@ $(STAMP): pyproject.toml setup.py
 	$(BIN)/pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
-test: setup
+test: lint typecheck
 	$(BIN)/pytest tests
+
+# Lint and format check (ruff), configured in pyproject.toml.
+lint: setup
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+# mypy cannot follow the editable install's import hook, so it checks a tree of links named like the package.
+typecheck: setup
+	@mkdir -p build/typecheck/topotraj && touch build/typecheck/topotraj/__init__.py
+	@for f in toolkit models cli schemas; do ln -sfn ../../../$$f build/typecheck/topotraj/$$f; done
+	cd build/typecheck && ../../$(BIN)/mypy --config-file ../../pyproject.toml -p topotraj
 
 demo: setup
 	$(BIN)/topotraj demo --out demo-output

@@ -21,7 +21,12 @@ for folder in FOLDERS:
 setup(
     packages=packages,
     package_dir=package_dir,
-    package_data={"topotraj.schemas": ["*.json", "foxglove/*.json", "foxglove/README.md"], "topotraj.models": ["configs/*.toml"]},
+    package_data={
+        "topotraj.toolkit": ["py.typed"],
+        "topotraj.models": ["py.typed", "configs/*.toml"],
+        "topotraj.cli": ["py.typed"],
+        "topotraj.schemas": ["*.json", "foxglove/*.json", "foxglove/README.md"],
+    },
     # The BEV rasteriser's C kernel (plain C API, no numpy headers, so no build-time deps). It is
     # optional: without a compiler the install still succeeds and bev falls back to numpy (~5x
     # slower); tests/test_bev.py::test_compiled_kernel_is_active then reports the missing build.

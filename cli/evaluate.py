@@ -4,15 +4,23 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import List, Optional
+from typing import List, Optional, cast
 
 import typer
 from rich.table import Table
 
 from topotraj.models.nonlearned import NONLEARNED
 from topotraj.models.predictor import NamedPredictor, open_predictor
-from topotraj.toolkit.eval.evaluate import EvalConfig, RecordingResult, evaluate_store, find_eval_stores, load_batch
-from topotraj.toolkit.eval.pictures import SELECTIONS, PicturedModel, write_pictures
+from topotraj.toolkit.eval.evaluate import (
+    EvalConfig,
+    PerturbMode,
+    RecordingResult,
+    evaluate_store,
+    find_eval_stores,
+    load_batch,
+)
+from topotraj.toolkit.eval.metrics import Variant
+from topotraj.toolkit.eval.pictures import SELECTIONS, PicturedModel, Selection, write_pictures
 from topotraj.toolkit.eval.plots import offset_plot
 from topotraj.toolkit.eval.report import HEADLINE, build_comparison, build_report, write_report, write_rows_csv
 from topotraj.toolkit.shards.store import ShardStore
@@ -154,8 +162,12 @@ def eval_command(
         fail("--with-lidar adds scans to the MCAP export; pass --export-mcap FILE too")
     names = [n for s in split or [] for n in s.split(",") if n]
     config = EvalConfig(
-        levels_m=floats(perturb, "--perturb"), repeats=repeats, variant=metric, seed=seed, perturb_mode=perturb_mode
-    )  # type: ignore[arg-type]
+        levels_m=floats(perturb, "--perturb"),
+        repeats=repeats,
+        variant=cast(Variant, metric),  # checked above
+        seed=seed,
+        perturb_mode=cast(PerturbMode, perturb_mode),  # checked above
+    )
     stores = find_eval_stores(data, names or None)
     predictors = [open_predictor(m, device, batch_size) for m in model]
     for p in predictors:  # refuse mismatched stores before any work starts
@@ -186,9 +198,9 @@ def eval_command(
             stores,
             [PicturedModel(p.label, results[i], p.learned.overlays if p.learned else None) for i, p in enumerate(predictors)],
             samples,
-            select,
+            cast(Selection, select),  # checked against SELECTIONS above
             seed,
-        )  # type: ignore[arg-type]
+        )
         console.print(
             f"pictures: {len(drawn) - 1} samples ({select} by {predictors[0].label} FDE) and overview.png in {pictures}"
         )

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Literal, Optional, cast
 
 import typer
 from rich.markup import escape
 
 from topotraj.toolkit.synth.kitti_sim import write_kitti_sim
-from topotraj.toolkit.synth.synthesise import FORMATS, SynthRequest, synthesise
+from topotraj.toolkit.synth.synthesise import FORMATS, Format, SynthRequest, synthesise
 
 from ._common import console, fail, user_errors
 from .progress import stage_bars
@@ -42,10 +42,11 @@ def synth_command(
         return
     if out is None:
         fail("--out is required: the folder the recording is written to")
-    formats = FORMATS if fmt == "all" else tuple(f.strip() for f in fmt.split(",") if f.strip())
-    bad = [f for f in formats if f not in FORMATS]
-    if bad or not formats:
+    names = FORMATS if fmt == "all" else tuple(f.strip() for f in fmt.split(",") if f.strip())
+    bad = [f for f in names if f not in FORMATS]
+    if bad or not names:
         fail(f"--format {fmt!r}: choose kitti, mcap, bag or all")
+    formats = cast(tuple[Format, ...], names)  # every name checked against FORMATS above
     if env not in ("urban", "rural"):
         fail(f"--env {env!r}: choose urban or rural")
     if every < 1:
@@ -53,10 +54,10 @@ def synth_command(
     req = SynthRequest(
         out=out,
         formats=formats,
-        env=env,
+        env=cast(Literal["urban", "rural"], env),  # checked above
         from_drive=from_drive,
         length_m=length_m,
-        seed=seed,  # type: ignore[arg-type]
+        seed=seed,
         every=every,
         keyframes_only=keyframes,
         name=name,

@@ -7,6 +7,8 @@ perturbed route in evaluation is redrawn exactly as the training loader draws it
 
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, cast
@@ -17,11 +19,13 @@ from torch import nn
 
 from topotraj.models.config import Config, config_from_dict
 from topotraj.models.data import input_batch, to_model_input
+from topotraj.models.nonlearned import NONLEARNED, predict
 from topotraj.models.training.checkpoint import check_grid, load_checkpoint, resolve_checkpoint
 from topotraj.models.zoo import ZooModel, build_model
 from topotraj.toolkit.errors import StoreError
 from topotraj.toolkit.eval.evaluate import EvalBatch
 from topotraj.toolkit.eval.prediction import Prediction
+from topotraj.toolkit.files import sha256_file
 from topotraj.toolkit.grid import BevGrid
 from topotraj.toolkit.labels.samples import LabelParams
 from topotraj.toolkit.shards.store import ShardStore
@@ -203,8 +207,6 @@ class NamedPredictor:
 
 def open_predictor(spec: str, device: str = "cpu", batch_size: int = 64) -> NamedPredictor:
     """``spec`` is a non-learned predictor's name or a run folder / checkpoint of ``topotraj train``."""
-    from topotraj.models.nonlearned import NONLEARNED, predict
-
     if spec in NONLEARNED:
         return NamedPredictor(spec, spec, lambda b: predict(spec, b.past, b.route_past, b.route))
     if not Path(spec).exists():
@@ -219,11 +221,6 @@ def open_predictor(spec: str, device: str = "cpu", batch_size: int = 64) -> Name
 def run_info(loaded: LoadedModel, device: str) -> dict:
     """The report's ``model_run`` entry: which run, checkpoint and config, with their SHA-256, and the
     stores it was trained on."""
-    import hashlib
-    import json
-
-    from topotraj.toolkit.files import sha256_file
-
     run_dir = loaded.checkpoint.parent.parent
     run_json = run_dir / "run.json"
     meta = json.loads(run_json.read_text()) if run_json.exists() else {}

@@ -5,13 +5,18 @@ recording ──sources──▶ pose track ──labels──▶ keyframes, sam
 
 from __future__ import annotations
 
+import hashlib
+import json
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, cast
 
 import numpy as np
+import zarr
 
-from .errors import StoreError
+from .bev import quantize, rasterize
+from .errors import StoreError, TopotrajError
 from .grid import PAPER_GRID, BevGrid
 from .labels.keyframes import select_keyframes
 from .labels.labelling import keyframe_arrays, label_track
@@ -20,7 +25,7 @@ from .maps.io import load_map, map_attrs  # noqa: F401  (load_map: also part of 
 from .maps.topomap import TopoMap
 from .progress import Progress
 from .shards import layout
-from .shards.store import begin_store, create_array, finish_store, is_complete, store_path, write_arrays
+from .shards.store import begin_store, create_array, finish_store, is_complete, partial_path, store_path, write_arrays
 from .sources import SourceOptions, open_recording
 from .sources.sync import DEFAULT_MAX_GAP_NS, poses_at
 from .track import PoseTrack
@@ -97,9 +102,6 @@ def scan_aligned_track(rec, max_gap_ns: int = DEFAULT_MAX_GAP_NS) -> tuple[PoseT
 
 def _resume_key(source_path: Path, options: IngestOptions, topomap: TopoMap | None) -> str:
     """What a partial store must have been started with to be resumed."""
-    import hashlib
-    import json
-
     blob = json.dumps(
         {
             "source": str(source_path.resolve()),
@@ -118,10 +120,6 @@ def _resume_key(source_path: Path, options: IngestOptions, topomap: TopoMap | No
 
 def _open_resumable(final: Path, key: str):
     """(group, BEV rows already written) of a partial store started with the same ``key``, or None."""
-    import zarr
-
-    from .shards.store import partial_path
-
     part = partial_path(final)
     if not (part / "zarr.json").is_file():
         return None
@@ -143,10 +141,6 @@ def write_bev(group, rec, scan_index: np.ndarray, start: int, options: IngestOpt
     Compressing and writing a shard runs in a background thread while the next one is rasterised
     (Blosc releases the GIL), so the two overlap on a multi-core machine.
     """
-    from concurrent.futures import ThreadPoolExecutor
-
-    from .bev import quantize, rasterize
-
     arr = group["bev"]
     total = len(scan_index)
     step = layout.SAMPLES_PER_SHARD
@@ -235,7 +229,6 @@ def ingest_recording(
 
 
 def _count(path: Path) -> int:
-    import zarr
 
     g = zarr.open_group(str(path), mode="r")
     return int(cast(zarr.Array, g["t_ns"]).shape[0]) if "t_ns" in g else 0
@@ -250,7 +243,6 @@ class IngestFailure:
 def _ingest_one(source, out_dir, topomap, options, sink) -> IngestResult | IngestFailure:
     """One recording; its errors come back as values so a batch goes on. ``sink(source, stage, done,
     total)`` receives progress: a callback in this process, or a queue's ``put`` wrapper in a worker."""
-    from .errors import TopotrajError
 
     def report(stage: str, done: int, total: int) -> None:
         if sink is not None:

@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Iterator, Protocol, cast
+from typing import Callable, Iterator, Protocol, cast
 
 import numpy as np
+import zarr
 
 from .errors import StoreError
 from .eval.evaluate import EvalBatch, Predictor
@@ -27,9 +29,6 @@ from .maps.io import map_attrs
 from .maps.topomap import TopoMap
 from .shards.store import ShardStore
 from .version import TOOL_VERSION
-
-if TYPE_CHECKING:
-    import zarr
 
 PREDICTIONS_KIND = "topotraj-predictions"
 FORMATS = (".zarr", ".csv", ".json")
@@ -85,8 +84,6 @@ class ZarrSink:
     float32 ego metres, ``probs`` (K, M) float32; attributes from :func:`header`."""
 
     def __init__(self, path: Path, meta: dict):
-        import zarr
-
         self.path, self.meta, self.count = path, meta, int(meta["keyframes"])
         self.tmp = path.with_name(path.name + ".partial")
         self.group = zarr.open_group(str(self.tmp), mode="w", zarr_format=3)
@@ -109,16 +106,12 @@ class ZarrSink:
             cast("zarr.Array", self.group[name])[a:b] = value
 
     def close(self) -> None:
-        import shutil
-
         self.group.attrs["complete"] = True
         if self.path.exists():
             shutil.rmtree(self.path)
         self.tmp.rename(self.path)
 
     def abort(self) -> None:
-        import shutil
-
         shutil.rmtree(self.tmp, ignore_errors=True)
 
 

@@ -16,7 +16,7 @@ import numpy as np
 from ..errors import StoreError
 from ..labels.rasters import join_past_future
 from ..labels.route import shift_route_perpendicular, shift_route_x
-from ..shards.store import ShardStore
+from ..shards.store import ShardStore, find_stores
 from . import metrics
 from .prediction import Prediction
 
@@ -199,8 +199,6 @@ def mean_std(per_repeat: list[dict[str, float]]) -> tuple[dict[str, float], dict
 
 
 def find_eval_stores(data: Path, split: list[str] | None) -> list[ShardStore]:
-    from ..shards.store import find_stores
-
     paths = find_stores(data)
     if not paths:
         raise StoreError(f"{data} holds no shard stores (*.zarr); run topotraj ingest first")

@@ -14,6 +14,10 @@ coordinate and measures the distance across that coordinate. ``variant="paper"``
 (which calls ``np.interp`` and so silently assumes increasing coordinates) bit for bit, including its output on
 curves that do not increase; ``variant="aligned"`` resamples any curve correctly (first crossing along the curve)
 and takes FDE at the ground truth's far end whichever way it runs.
+
+One module of ~640 lines on purpose: the resampling kernels, the aligned distance built on them and the metrics
+that read it share private array conventions (row-wise curves, rank order), and the two variants stay side by
+side where a reader can compare them.
 """
 
 from __future__ import annotations

@@ -13,6 +13,7 @@ from ..eval.evaluate import EvalBatch, RecordingResult
 from ..eval.prediction import Prediction
 from ..labels.rasters import join_past_future
 from ..shards.store import ShardStore
+from ..sources import open_recording
 from .foxglove import ExportFrame, FoxgloveExport
 
 
@@ -90,8 +91,6 @@ def lidar_source(store: ShardStore) -> Path:
 
 
 def _open_source(store: ShardStore):
-    from ..sources import open_recording
-
     options = store.attrs.get("source", {}).get("options")  # read the scans the way ingest read them
     return open_recording(lidar_source(store), options)
 

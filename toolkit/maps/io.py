@@ -20,6 +20,7 @@ from pyproj import CRS
 from pyproj.exceptions import CRSError
 
 from ..errors import InputFormatError, MapError
+from ..files import sha256_file
 from ..geo import wgs84_to_utm
 from ..version import TOOL_VERSION
 from ._common import parse_json
@@ -173,7 +174,6 @@ def is_map_document(doc: object) -> bool:
 def load_map(path: Path | str, spacing_m: float = 2.0) -> TopoMap:
     """A map for labelling: a topotraj map file, or any click file ``build-map`` reads (built on the fly),
     with its path and SHA-256 in ``meta``."""
-    from ..files import sha256_file
     from .build import build_map  # build reads every click format, one of which is this module's
 
     path = Path(path)

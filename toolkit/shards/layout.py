@@ -13,6 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from ..grid import BevGrid
 
 if TYPE_CHECKING:
@@ -83,8 +85,6 @@ def specs_by_name(grid: BevGrid, params: LabelParams) -> dict[str, ArraySpec]:
 
 def chunking(spec: ArraySpec, n: int) -> tuple[tuple[int, ...], tuple[int, ...] | None]:
     """(chunks, shards) for an array of ``n`` rows."""
-    import numpy as np
-
     row_bytes = int(np.prod(spec.tail, dtype=np.int64)) * np.dtype(spec.dtype).itemsize
     n = max(n, 1)
     if row_bytes >= LARGE_ROW_BYTES:

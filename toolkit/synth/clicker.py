@@ -96,7 +96,7 @@ def click_route(
         sm = np.column_stack([np.convolve(pad[:, 0], ker, "valid"), np.convolve(pad[:, 1], ker, "valid")])
         sm[0], sm[-1] = line[0], line[-1]
         line = sm
-    idx = set(_douglas_peucker(line, bend_tolerance_m).tolist())
+    picked: set[int] = set(_douglas_peucker(line, bend_tolerance_m).tolist())
     if junctions is not None and len(junctions):
         for j in np.asarray(junctions)[:, :2]:
             d = np.hypot(*(line - j).T)
@@ -105,8 +105,8 @@ def click_route(
                 # every separate pass by this junction gets a click
                 runs = np.split(near, np.flatnonzero(np.diff(near) > 20) + 1)
                 for r in runs:
-                    idx.add(int(r[np.argmin(d[r])]))
-    idx = sorted(idx)
+                    picked.add(int(r[np.argmin(d[r])]))
+    idx = sorted(picked)
     # Drop clicks closer than 4 m to the previous one (a person would not click twice there).
     pruned = [idx[0]]
     for i in idx[1:]:

@@ -16,6 +16,10 @@ One scan = every (beam, azimuth column) ray at once (HDL-64E: 64 × 2000 = 128 0
 
 Points come out in the sensor frame (x forward, y left, z up), ring by ring from the top beam, each ring
 starting straight ahead and turning counter-clockwise — the layout of a KITTI ``.bin``.
+
+One module of ~750 lines on purpose: the three stages run over the same per-scan ray arrays (directions, beam
+order, the ground's stopping distance) that the simulator keeps between scans; cut apart they would pass a dozen
+arrays through every call. Each stage is its own method.
 """
 
 from __future__ import annotations
@@ -201,7 +205,8 @@ class LidarSimulator:
         self.off = off
         self.n_az = rig.beams.n_azimuth
         self.step = rig.beams.azimuth_step_rad
-        self._mosaic: tuple | None = None  # (tx0, ty0, tiles per side, height, material, filled)
+        # (tx0, ty0, tiles per side, height, material, filled)
+        self._mosaic: tuple[int, int, int, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._static = _StaticPrims.from_world(world)
 
     # -- ground mosaic ----------------------------------------------------------------------------
@@ -382,6 +387,7 @@ class LidarSimulator:
         f32 = np.float32
         n = len(t)
         ground = kind == 0
+        assert self._mosaic is not None  # set by _ground (via _mosaic_for) before the sensor model runs
         mat = np.where(ground, self._mosaic[4].ravel()[cell], np.uint8(0))
         cosi = -d[2]  # ground: incidence from the vertical
         th = t.copy()

@@ -237,6 +237,7 @@ def _bend(a: np.ndarray, b: np.ndarray, bow_m: float, rng: np.random.Generator, 
     if wiggle_m > 0:
         k = rng.integers(2, 5)
         w = sum(rng.normal(0, wiggle_m / k) * np.sin(np.pi * (i + 1) * u[:, 0]) for i in range(k))
+        assert isinstance(w, np.ndarray)  # k >= 2 terms, never the empty sum's 0
         pts = pts + normal * w[:, None]
     return densify(pts, 2.0)
 
@@ -472,18 +473,20 @@ def time_path(
     stop_idx = sorted({int(np.argmin(np.abs(s - st))) for st in stops_s})
     dwell = {i: rng.uniform(1.0, 6.0) for i in stop_idx}
     # A stop is a node repeated in time at v = 0.
-    t_k, s_k, v_k = [], [], []
+    t_l: list[float] = []
+    s_l: list[float] = []
+    v_l: list[float] = []
     shift = 0.0
     for i in range(len(s)):
-        t_k.append(t[i] + shift)
-        s_k.append(s[i])
-        v_k.append(v[i])
+        t_l.append(t[i] + shift)
+        s_l.append(s[i])
+        v_l.append(v[i])
         if i in dwell:
             shift += dwell[i]
-            t_k.append(t[i] + shift)
-            s_k.append(s[i])
-            v_k.append(v[i])
-    t_k, s_k, v_k = np.array(t_k), np.array(s_k), np.array(v_k)
+            t_l.append(t[i] + shift)
+            s_l.append(s[i])
+            v_l.append(v[i])
+    t_k, s_k, v_k = np.array(t_l), np.array(s_l), np.array(v_l)
     frames = np.arange(0.0, t_k[-1], 1.0 / rate_hz)
     j = np.clip(np.searchsorted(t_k, frames, side="right") - 1, 0, len(t_k) - 2)
     ds = s_k[j + 1] - s_k[j]

@@ -16,13 +16,23 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import TYPE_CHECKING, ClassVar, Iterable, Iterator, Protocol
 
 import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from ..geo import meridian_convergence
 from ..track import PoseTrack
+
+if TYPE_CHECKING:
+    from rosbags.interfaces import Connection
+
+
+class RosMessage(Protocol):
+    """A rosbags message object: every generated message class carries its ROS type name."""
+
+    __msgtype__: ClassVar[str]
+
 
 TS1 = get_typestore(Stores.ROS1_NOETIC)
 if "tf2_msgs/msg/TFMessage" not in TS1.types:  # the noetic store lacks it; kitti2bag writes it
@@ -187,7 +197,7 @@ class Attitude:
 
 def recording_messages(
     msgs: _Messages, track: PoseTrack, scans: Iterable[SensorScan], extrinsics: Extrinsics, attitude: Attitude | None = None
-) -> Iterator[tuple[str, int, object]]:
+) -> Iterator[tuple[str, int, RosMessage]]:
     """(topic, log time ns, message) in time order: /tf_static first, then GNSS + IMU per pose and the
     scans interleaved by stamp. The IMU orientation is the true-north ENU attitude (grid yaw − γ)."""
     if track.latlon is None:
@@ -264,7 +274,7 @@ def write_bag(
     w = Writer(tmp)
     w.set_compression(Writer.CompressionFormat.LZ4)
     with w:
-        conns: dict[str, object] = {}
+        conns: dict[str, Connection] = {}
         for topic, t_ns, msg in recording_messages(msgs, track, scans, extrinsics, attitude):
             if topic not in conns:
                 conns[topic] = w.add_connection(topic, msg.__msgtype__, typestore=TS1)

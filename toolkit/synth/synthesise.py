@@ -21,7 +21,7 @@ from ..sources.kitti import KittiRawDrive, read_velodyne_bin
 from ..track import PoseTrack
 from .lidar import LidarScan
 from .recording import RIGS, world_altitude, write_click_files, write_synthetic_kitti
-from .roads import curvy_network, grid_network, route_drive, rural_network
+from .roads import RoadNetwork, curvy_network, grid_network, route_drive, rural_network
 from .ros_writers import Attitude, Extrinsics, SensorScan, write_bag, write_mcap
 from .world import World, world_from_network, world_from_track
 
@@ -56,7 +56,8 @@ def scene(req: SynthRequest) -> tuple[World, PoseTrack]:
             raise SourceError(f"{req.from_drive}: its poses are not georeferenced ({track.crs}); synth needs a GNSS track")
         return world_from_track(track, req.env, req.seed), track
     kind = req.network or ("rural" if req.env == "rural" else ("grid" if req.seed % 2 == 0 else "curvy"))
-    net = {"grid": grid_network, "curvy": curvy_network, "rural": rural_network}[kind](req.seed)
+    builders: dict[str, Callable[[int], RoadNetwork]] = {"grid": grid_network, "curvy": curvy_network, "rural": rural_network}
+    net = builders[kind](req.seed)
     drive = route_drive(net, req.seed, req.length_m)
     return world_from_network(net, drive, req.seed), drive.track
 

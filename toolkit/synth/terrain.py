@@ -29,7 +29,7 @@ class Terrain:
         amp *= relief_m / np.sqrt(0.5 * np.sum(amp**2))  # overall std ≈ relief_m
         return Terrain(k=k, amp=amp, phase=rng.uniform(0, 2 * np.pi, n))
 
-    def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    def height(self, x: float | np.ndarray, y: float | np.ndarray) -> np.ndarray:
         """Terrain height (m) at local (x, y) (any matching shapes)."""
         x = np.asarray(x, np.float64)
         y = np.asarray(y, np.float64)
@@ -46,7 +46,7 @@ class Terrain:
             z += a * (np.outer(np.cos(ay), np.sin(ax)) + np.outer(np.sin(ay), np.cos(ax)))
         return z.astype(np.float32)
 
-    def gradient(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def gradient(self, x: float | np.ndarray, y: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(dz/dx, dz/dy) (m/m) at local (x, y)."""
         x = np.asarray(x, np.float64)
         y = np.asarray(y, np.float64)

@@ -23,11 +23,14 @@ import warnings
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 from ...errors import SourceError
 from .lib_errors import CHUNK_ERRORS, MCAP_ERRORS, SUMMARY_ERRORS, rosbags_errors
 from .mcap_chunks import ChunkMessage, Location, McapChunks
+
+if TYPE_CHECKING:
+    from mcap.decoder import DecoderFactory
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROSBAG1_MAGIC = b"#ROSBAG V2.0\n"
@@ -262,7 +265,7 @@ class RosbagsBackend(Backend):
             self.start_ns = int(self._reader.start_time)
             self.end_ns = int(self._reader.end_time) - 1
         self.interleaved = self.kind != "rosbag2-sqlite3"
-        self._chunks: McapChunks | None | bool = False  # False: not looked at yet
+        self._chunks: McapChunks | None | Literal[False] = False  # False: not looked at yet
         self._refs: dict[int, Any] = {}
 
     def reopen(self) -> RosbagsBackend:
@@ -343,7 +346,9 @@ class RosbagsBackend(Backend):
         if typ not in self._reader.typestore.types:  # e.g. a ROS2 MCAP schema named "tf2_msgs/TFMessage"
             typ = normalize_msgtype(typ)
         try:
-            return self._reader.deserialize(msg.data, typ)
+            # AnyReader.deserialize is annotated bytes-only, but it hands the data to the typestore's
+            # deserialize_cdr/deserialize_ros1, which take bytes | memoryview (read_located gives a memoryview).
+            return self._reader.deserialize(msg.data, typ)  # type: ignore[arg-type]
         except rosbags_errors().decode as e:
             raise SourceError(
                 f"{self.path}: a {msg.ref.msgtype} message on {msg.topic} at log time {msg.log_ns} ns could not "
@@ -461,8 +466,10 @@ class McapBackend(Backend):
         return self._chunks
 
     def _chunk_ref(self, channel_id: int) -> Any:
-        channel = self._summary.channels[channel_id]
-        return (self._summary.schemas.get(channel.schema_id) if channel.schema_id else None, channel)
+        summary = self._summary
+        assert summary is not None  # only called once _mcap_chunks() is not None, i.e. with an indexed summary
+        channel = summary.channels[channel_id]
+        return (summary.schemas.get(channel.schema_id) if channel.schema_id else None, channel)
 
     def messages(
         self,
@@ -507,11 +514,16 @@ class McapBackend(Backend):
         key = channel.id
         dec = self._decoders.get(key)
         if dec is None:
+            factory: DecoderFactory
             if channel.message_encoding == "ros1":
-                from mcap_ros1.decoder import DecoderFactory
+                from mcap_ros1.decoder import DecoderFactory as Ros1DecoderFactory
+
+                factory = Ros1DecoderFactory()
             else:
-                from mcap_ros2.decoder import DecoderFactory
-            dec = DecoderFactory().decoder_for(channel.message_encoding, schema)
+                from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
+
+                factory = Ros2DecoderFactory()
+            dec = factory.decoder_for(channel.message_encoding, schema)
             if dec is None:
                 raise SourceError(
                     f"{self.path}: topic {channel.topic} has message encoding {channel.message_encoding!r} "

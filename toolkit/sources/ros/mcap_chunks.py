@@ -231,7 +231,7 @@ class McapChunks:
         f = self._file()
         f.seek(chunk.index_start)
         block = f.read(chunk.index_length)
-        out = []
+        out: list[tuple[int, int, int]] = []
         for cid in ids:
             at = chunk.index_offsets[cid] - chunk.index_start
             if at < 0 or at + 15 > len(block) or block[at] != OP_MESSAGE_INDEX:

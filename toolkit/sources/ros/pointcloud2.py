@@ -330,6 +330,7 @@ def pointcloud2_to_xyzi(
         if bad_i.any():
             pts[bad_i, 3] = 0.0
     if nz is not None:
+        assert keep is not None  # keep starts as nz and is only ever narrowed
         zero = total - int(np.count_nonzero(keep)) - nonfinite  # zero-and-finite points
     if keep is not None and (nonfinite or zero):
         pts = np.compress(keep, pts, axis=0)

@@ -316,7 +316,11 @@ class RosRecording:
                     try:
                         stamp, frame = header_stamp(raw.data, be.raw_encoding(raw))
                     except (struct.error, IndexError):
-                        m = be.decode(be.read_located(loc, raw.log_ns) if partial else raw)
+                        full = raw
+                        if partial:
+                            assert loc is not None  # a partial (head-only) message always comes with its location
+                            full = be.read_located(loc, raw.log_ns)
+                        m = be.decode(full)
                         stamp, frame = stamp_ns(m.header.stamp), m.header.frame_id
                     logs.append(raw.log_ns)
                     stamps.append(stamp)
@@ -347,6 +351,7 @@ class RosRecording:
                 self._collect(set(), lidar=True)
             else:
                 self._scan_index = make_scan_index([], [], [], [], None, self._info.notes)
+        assert self._scan_index is not None  # _collect(lidar=True) sets it
         return self._scan_index
 
     def _tf(self, dynamic: bool) -> TfGraph:

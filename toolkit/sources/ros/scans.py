@@ -126,13 +126,15 @@ class ScanCursor:
 
     def _seek(self, be: Backend, pos: int, index: ScanIndex) -> _Cursor:
         """A new forward read of the LiDAR topic that reaches scan ``pos`` first or soon."""
+        topic = self.topic
+        assert topic is not None  # there are scans to seek to only when the recording has a LiDAR topic
         self._close_cursor()
         if index.log_sorted and be.cheap_seek:  # from the scan's log time on
             start = int(index.log_ns[pos])
             first = int(np.searchsorted(index.log_ns, start, side="left"))
-            self._cursor = _Cursor(be.messages([self.topic], start), first)
+            self._cursor = _Cursor(be.messages([topic], start), first)
         else:
-            self._cursor = _Cursor(be.messages([self.topic]), 0)
+            self._cursor = _Cursor(be.messages([topic]), 0)
         return self._cursor
 
     def _close_cursor(self) -> None:
