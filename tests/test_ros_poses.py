@@ -113,8 +113,8 @@ def test_tf_chain_track_and_graph_repairs():
     graph, notes = dynamic_graph(static, TfRows.from_rows(msgs))
     assert notes == {"tf_zero_stamps": "1 /tf transforms had a zero stamp; their log time is used"}
     assert ("base_link", "imu") in graph.static and ("base_link", "velo") in graph.static
-    track, body = tf_track(graph, "/tf", "mcap-ros2")  # the leaf of the moving edges (imu is on /tf too)
-    assert body == "imu" and track.xy[:, 0].tolist() == [0.0, 1.0, 2.0] and track.meta["chain"] == "map->base_link->imu"
+    track, body = tf_track(graph, "/tf", "mcap-ros2")  # REP-105 base_link, not the sensor below it (imu is on /tf too)
+    assert body == "base_link" and track.xy[:, 0].tolist() == [0.0, 1.0, 2.0] and track.meta["chain"] == "map->base_link"
     track, body = tf_track(graph, "/tf", "mcap-ros2", frame="base_link")
     assert body == "base_link" and track.source == "mcap-ros2 /tf map->base_link" and np.allclose(track.alt_m, 0.0)
     with pytest.raises(NoPose, match="no transforms"):

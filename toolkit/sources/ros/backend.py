@@ -52,12 +52,17 @@ class RawMessage(NamedTuple):
     ref: Any  # backend-specific handle used by ``decode`` (connection or schema/channel)
 
 
+TYPE_ALIASES = {"tf/msg/tfMessage": "tf2_msgs/msg/TFMessage"}
+"""Message types read as another with the same fields: ROS1's old ``tf/tfMessage`` is ``tf2_msgs/TFMessage``."""
+
+
 def normalize_msgtype(name: str) -> str:
-    """``sensor_msgs/PointCloud2`` (ROS1) → ``sensor_msgs/msg/PointCloud2``; ROS2 names unchanged."""
+    """``sensor_msgs/PointCloud2`` (ROS1) → ``sensor_msgs/msg/PointCloud2``; ROS2 names unchanged; aliases
+    (:data:`TYPE_ALIASES`) resolved."""
     parts = name.split("/")
     if len(parts) == 2:
-        return f"{parts[0]}/msg/{parts[1]}"
-    return name
+        name = f"{parts[0]}/msg/{parts[1]}"
+    return TYPE_ALIASES.get(name, name)
 
 
 def header_stamp(data: bytes | memoryview, encoding: str) -> tuple[int, str]:
@@ -107,6 +112,48 @@ def sniff_format(path: Path) -> str:
         f"{path} is neither an MCAP file nor a ROS1 bag (unrecognised first bytes); pass an .mcap, a ROS1 "
         ".bag or a ROS2 bag folder"
     )
+
+
+NO_STATISTICS = "no statistics record"
+
+
+def summary_gaps(summary: Any) -> list[str]:
+    """What an MCAP summary section lacks to describe the data section in full ([] where it is complete).
+
+    Complete: a statistics record whose channel and schema counts are those the summary lists, and every
+    channel that the statistics or the chunk indexes name, and every schema of a listed channel (id 0:
+    schemaless), listed. Writers may leave channels and schemas in the data section only
+    (``repeat_channels`` / ``repeat_schemas`` off): then only a scan finds them.
+    """
+    if summary is None:
+        return ["no summary section"]
+    gaps = []
+    stats = summary.statistics
+    if stats is None:
+        gaps.append(NO_STATISTICS)
+    else:
+        if stats.channel_count != len(summary.channels):
+            gaps.append(f"it lists {len(summary.channels)} of {stats.channel_count} channels")
+        if stats.schema_count != len(summary.schemas):
+            gaps.append(f"it lists {len(summary.schemas)} of {stats.schema_count} schemas")
+    named = set(stats.channel_message_counts if stats else ()) | {
+        c for ci in summary.chunk_indexes for c in ci.message_index_offsets
+    }
+    if named - set(summary.channels):
+        gaps.append(f"channels {sorted(named - set(summary.channels))} are not listed")
+    schemas = {ch.schema_id for ch in summary.channels.values() if ch.schema_id} - set(summary.schemas)
+    if schemas:
+        gaps.append(f"schemas {sorted(schemas)} of its channels are not listed")
+    return gaps
+
+
+def reason(err: BaseException, limit: int = 240) -> str:
+    """ "Type: message" of an exception on one line, at most ``limit`` characters of message (a type
+    definition that a library quotes whole is cut); the type alone where the message is empty."""
+    text = " ".join(str(err).split()).rstrip(".")
+    if len(text) > limit:
+        text = text[: limit - 1].rstrip() + "…"
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
 
 
 def _corrupt(path: Path, topics: Iterable[str], n: int, err: BaseException, also: Iterable[str] = ()) -> SourceError:
@@ -352,7 +399,7 @@ class RosbagsBackend(Backend):
         except rosbags_errors().decode as e:
             raise SourceError(
                 f"{self.path}: a {msg.ref.msgtype} message on {msg.topic} at log time {msg.log_ns} ns could not "
-                f"be decoded ({e}); the message is corrupt or its type definition does not match"
+                f"be decoded ({reason(e)}); the message is corrupt or its type definition does not match"
             ) from e
 
     def close(self) -> None:
@@ -378,7 +425,7 @@ class McapBackend(Backend):
             header = self._reader.get_header()
         except MCAP_ERRORS as e:
             self._f.close()
-            raise SourceError(f"{path}: the MCAP header cannot be read ({e}); the file is corrupt") from e
+            raise SourceError(f"{path}: the MCAP header cannot be read ({reason(e)}); the file is corrupt") from e
         self.profile = header.profile
         self.encoding = "ros1" if header.profile == "ros1" else "cdr"
         self.kind = f"mcap-{header.profile or 'unknown'}"
@@ -389,24 +436,43 @@ class McapBackend(Backend):
             self._summary_error = None
         except MCAP_ERRORS as e:  # a truncated file has no readable footer
             self._summary = None
-            self._summary_error = f"{type(e).__name__}: {e}"
-        self.indexed = self._summary is not None and len(self._summary.chunk_indexes) > 0
-        self.cheap_seek = self.indexed  # without an index, every read streams from the start of the file
+            self._summary_error = reason(e)
+        gaps = summary_gaps(self._summary)
+        if self._summary_error is not None:
+            gaps = [f"no readable summary section ({self._summary_error})"]
+        summary = self._summary if all(g == NO_STATISTICS for g in gaps) else None  # lists every channel
         self._chunks: McapChunks | None = None
-        if self._summary is not None and self._summary.statistics is not None:
-            counts = self._summary.statistics.channel_message_counts
-            stats = self._summary.statistics
+        if summary is not None and summary.statistics is not None:
+            counts = summary.statistics.channel_message_counts
+            stats = summary.statistics
             if stats.message_count:
                 self.start_ns, self.end_ns = int(stats.message_start_time), int(stats.message_end_time)
-            for ch in self._summary.channels.values():
-                sc = self._summary.schemas.get(ch.schema_id)
+            for ch in summary.channels.values():
+                sc = summary.schemas.get(ch.schema_id)
                 self._add_topic(ch.topic, sc.name if sc else "", counts.get(ch.id, 0))
         else:
-            self.catalog = catalog or self._scan()
+            self.catalog = catalog or self._scan(gaps)
             for topic, (msgtype, count) in self.catalog.topics.items():
                 self._add_topic(topic, msgtype, count)
             self.start_ns, self.end_ns = self.catalog.start_ns, self.catalog.end_ns
             self.notes.update(self.catalog.notes)
+            if summary is not None:
+                unlisted = sorted(set(self.catalog.topics) - {ch.topic for ch in summary.channels.values()})
+                if unlisted:  # the scan found channels that the summary does not list after all
+                    summary = None
+                    self.notes["index"] = f"the summary section does not list {', '.join(unlisted)}; read by streaming"
+                else:
+                    self._add_unread_channels(summary)
+        self._indexed_summary = summary if summary is not None and summary.chunk_indexes else None
+        self.indexed = self._indexed_summary is not None
+        self.cheap_seek = self.indexed  # without an index, every read streams from the start of the file
+
+    def _add_unread_channels(self, summary: Any) -> None:
+        """The summary's channels that a scan found no message of, with 0 messages."""
+        for ch in summary.channels.values():
+            if ch.topic not in self.topics:
+                sc = summary.schemas.get(ch.schema_id)
+                self._add_topic(ch.topic, sc.name if sc else "", 0)
 
     def _add_topic(self, topic: str, msgtype: str, count: int) -> None:
         old = self.topics.get(topic)
@@ -441,8 +507,8 @@ class McapBackend(Backend):
             n += 1
             yield item
 
-    def _scan(self) -> McapCatalog:
-        """One pass over a file without a usable summary: topics, types, counts and the time span."""
+    def _scan(self, gaps: list[str]) -> McapCatalog:
+        """One pass over a file without a usable summary (``gaps``: why): topics, types, counts, time span."""
         topics: dict[str, list] = {}
         t0 = t1 = None
         for schema, channel, message in self._stream():
@@ -451,22 +517,24 @@ class McapBackend(Backend):
             t0 = message.log_time if t0 is None else min(t0, message.log_time)
             t1 = message.log_time if t1 is None else max(t1, message.log_time)
         notes = dict(self.notes)
-        if self._summary_error is not None:
-            notes["index"] = f"no readable summary section ({self._summary_error}); read by streaming"
-        else:
+        if gaps == [NO_STATISTICS]:
+            notes["index"] = "no statistics record: topics counted by a scan"
+        elif self._summary is None and self._summary_error is None:
             notes["index"] = "no summary section (unindexed MCAP); read by streaming"
+        else:
+            notes["index"] = f"the summary section is incomplete ({'; '.join(gaps)}); read by streaming"
         return McapCatalog({k: (v[0], v[1]) for k, v in topics.items()}, t0, t1, notes)
 
     def reopen(self) -> McapBackend:
         return McapBackend(self.path, allow_truncated=self.allow_truncated, catalog=self.catalog)
 
     def _mcap_chunks(self) -> McapChunks | None:
-        if self._chunks is None and self.indexed:
-            self._chunks = McapChunks(self.path, self._summary)
+        if self._chunks is None and self._indexed_summary is not None:
+            self._chunks = McapChunks(self.path, self._indexed_summary)
         return self._chunks
 
     def _chunk_ref(self, channel_id: int) -> Any:
-        summary = self._summary
+        summary = self._indexed_summary
         assert summary is not None  # only called once _mcap_chunks() is not None, i.e. with an indexed summary
         channel = summary.channels[channel_id]
         return (summary.schemas.get(channel.schema_id) if channel.schema_id else None, channel)
@@ -538,7 +606,7 @@ class McapBackend(Backend):
             # ValueError, RuntimeError, NotImplementedError, genpy.DeserializationError…), no common type.
             raise SourceError(
                 f"{self.path}: a {schema.name if schema else 'schemaless'} message on {msg.topic} at log time "
-                f"{msg.log_ns} ns could not be decoded ({e}); the message is corrupt"
+                f"{msg.log_ns} ns could not be decoded ({reason(e)}); the message is corrupt"
             ) from e
 
     def close(self) -> None:
@@ -566,21 +634,39 @@ def open_backend(path: Path, *, allow_truncated: bool = True) -> Backend:
         with path.open("rb") as f:
             from mcap.reader import SeekingReader
 
+            reader = SeekingReader(f)
             try:
-                profile = SeekingReader(f).get_header().profile
+                profile = reader.get_header().profile
             except MCAP_ERRORS as e:
-                raise SourceError(f"{path}: the MCAP header cannot be read ({e}); the file is corrupt") from e
-        if profile == "ros2":
+                raise SourceError(f"{path}: the MCAP header cannot be read ({reason(e)}); the file is corrupt") from e
+            try:
+                summary = reader.get_summary()
+            except MCAP_ERRORS:
+                summary = None
+        # rosbags trusts the summary and reads unindexed files only in log-time order: give it only
+        # indexed files whose summary is complete; the mcap reader scans the others.
+        if profile == "ros2" and summary is not None and summary.chunk_indexes and not summary_gaps(summary):
             try:
                 return RosbagsBackend(path, fmt)
-            except rosbags_errors().read:  # a truncated file, an unreadable index, an odd schema: stream it
+            except rosbags_errors().read:  # an unreadable index, an odd schema: stream it
                 pass
         return McapBackend(path, allow_truncated=allow_truncated)
     try:
         return RosbagsBackend(path, fmt)
     except rosbags_errors().read as e:
-        raise SourceError(
-            f"{path} cannot be opened as a {'ROS1 bag' if fmt == 'rosbag1' else 'ROS2 bag'} "
-            f"({type(e).__name__}: {e}); the file is corrupt or incomplete — re-export it, or for a ROS1 bag "
-            "try `rosbag reindex`"
-        ) from e
+        raise open_error(path, fmt, e) from e
+
+
+def open_error(path: Path, fmt: str, err: BaseException) -> SourceError:
+    """One line on why rosbags cannot open a bag: an unsupported serialisation format is not corruption."""
+    what = "ROS1 bag" if fmt == "rosbag1" else "ROS2 bag"
+    text = reason(err)
+    if "serialization format" in text.lower():
+        return SourceError(
+            f"{path}: its messages use a serialisation format that topotraj cannot read ({text}); only ROS "
+            "cdr and ros1 messages are read — record or convert the bag with the default cdr format"
+        )
+    return SourceError(
+        f"{path} cannot be opened as a {what} ({text}); the file is corrupt or incomplete — re-export it, or for "
+        "a ROS1 bag try `rosbag reindex`"
+    )

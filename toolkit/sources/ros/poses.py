@@ -313,31 +313,53 @@ def dynamic_graph(static: TfGraph, rows: TfRows | None) -> tuple[TfGraph, dict]:
     return g, notes
 
 
+BODY_FRAMES = ("base_link", "base_footprint")
+"""REP-105 names of the vehicle body frame, preferred over wheel, joint and sensor frames."""
+
+
+def body_candidates(graph: TfGraph, frame: str | None) -> list[str]:
+    """The frames :func:`tf_track` tries as the vehicle body, in order."""
+    if frame:
+        return [frame]
+    rep = [f for f in BODY_FRAMES if f in graph.frames]
+
+    def busy(f: str) -> int:
+        return sum(len(e.t_ns) for (_, c), e in graph.dynamic.items() if c == f)
+
+    moving = sorted(graph.moving_frames(), key=lambda f: (-busy(f), f))
+    return rep + [f for f in moving if f not in rep]
+
+
+def _world_series(graph: TfGraph, body: str) -> tuple[str, tuple[np.ndarray, np.ndarray, list[str]]] | None:
+    """(world frame, pose series of ``body`` in it) for the first world frame with a chain to ``body``."""
+    for world in graph.world_frames():
+        if world != body:
+            series = graph.pose_series(world, body)
+            if series is not None:
+                return world, series
+    return None
+
+
 def tf_track(graph: TfGraph, topic: str, source: str, frame: str | None = None) -> tuple[PoseTrack, str]:
     """The pose of the body in a world frame along the chain of /tf edges; (track, body frame).
 
-    The body is ``frame``, else ``base_link`` where it moves, else the frame with the most dynamic
-    transforms; the world is the first of :meth:`TfGraph.world_frames` with a chain to it. ``source``
-    prefixes :attr:`PoseTrack.source` (the recording kind).
+    The body is ``frame``, else the first REP-105 body frame (:data:`BODY_FRAMES`) with a chain from a world
+    frame (also where wheels or sensors move below it), else the moving frame with the most transforms; the
+    world is the first of :meth:`TfGraph.world_frames` with a chain to it. ``source`` prefixes
+    :attr:`PoseTrack.source` (the recording kind).
     """
     if not graph.dynamic:
         raise NoPose("no transforms")
-    moving = graph.moving_frames()
-    if frame:
-        body = frame
-    elif "base_link" in moving:
-        body = "base_link"
-    else:
-        body = max(moving, key=lambda f: sum(len(e.t_ns) for (p, c), e in graph.dynamic.items() if c == f))
-    for world in graph.world_frames():
-        if world == body:
-            continue
-        series = graph.pose_series(world, body)
-        if series is not None:
+    tried = body_candidates(graph, frame)
+    found = None
+    for body in tried:
+        found = _world_series(graph, body)
+        if found is not None:
             break
-    else:
+    if found is None:
         worlds = ", ".join(graph.world_frames()) or "none"
-        raise NoPose(f"no chain of transforms from a world frame ({worlds}) to {body}")
+        raise NoPose(f"no chain of transforms from a world frame ({worlds}) to {' or '.join(tried) or 'a moving frame'}")
+    world, series = found
     t_ns, tfs, chain = series
     meta = {
         "topic": topic,

@@ -94,6 +94,30 @@ def _log_order(log_ns: list[int]) -> np.ndarray | None:
     return np.argsort(a, kind="stable")
 
 
+def sample_cloud_points(be: Backend) -> dict[str, int]:
+    """Points (width × height, else data bytes / point_step) in the first message of each PointCloud2 topic,
+    where there are several to choose the LiDAR from; a topic whose sample cannot be read is left out."""
+    clouds = sorted(t for t, i in be.topics.items() if i.msgtype == POINTCLOUD2 and i.count > 0)
+    if len(clouds) < 2:
+        return {}
+    out = {}
+    for topic in clouds:
+        it = be.messages([topic])
+        try:
+            raw = next(it, None)
+            msg = be.decode(raw) if raw is not None else None
+        except TopotrajError:  # a corrupt first message: the topic is ranked last, reading it fails later
+            msg = None
+        finally:
+            close = getattr(it, "close", None)
+            if close is not None:
+                close()
+        if msg is not None:
+            n = int(msg.width) * int(msg.height)
+            out[topic] = n if n else len(msg.data) // max(1, int(msg.point_step))
+    return out
+
+
 @dataclass
 class _PoseResult:
     track: PoseTrack | None
@@ -155,13 +179,22 @@ class RosRecording:
             self.start_ns, self.end_ns = backend.start_ns, backend.end_ns
             files = list(backend.files)
             backend_notes = dict(backend.notes)
+            cloud_points = sample_cloud_points(backend) if lidar_topic is None else {}
         finally:
             backend.close()
         self._files = files
         name = self.path.name if self.path.is_dir() else self.path.stem
         self._info = SourceInfo(name=name, kind=self.kind, notes={"format": self.kind, **backend_notes})
         notes = self._info.notes
-        chosen = choose_topics(self.path, self.topics, notes, lidar_topic=lidar_topic, pose_topic=pose_topic, imu_topic=imu_topic)
+        chosen = choose_topics(
+            self.path,
+            self.topics,
+            notes,
+            lidar_topic=lidar_topic,
+            pose_topic=pose_topic,
+            imu_topic=imu_topic,
+            cloud_points=cloud_points,
+        )
         self.lidar_topic, self.imu_topic = chosen.lidar, chosen.imu
         self.tf_topic, self.tf_static_topic = chosen.tf, chosen.tf_static
         self._pose_candidates = chosen.pose_candidates

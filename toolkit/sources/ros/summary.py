@@ -7,12 +7,14 @@ heading source, or why there is none. Everything is plain JSON-able values.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ...errors import TopotrajError
+from .backend import TopicInfo
 from .pointcloud2 import POINTFIELD_NAMES, cloud_fields
 from .reader import RosRecording
 
@@ -40,8 +42,9 @@ def summarize_recording(path: str | Path, *, decode_scan: bool = True, **options
                 s[0], s[1], s[2] = min(s[0], raw.log_ns), max(s[1], raw.log_ns), s[2] + 1
     topics = []
     for name, info in sorted(rec.topics.items()):
-        t0, t1, seen = spans.get(name, [None, None, 0])
-        topics.append({"topic": name, "type": info.msgtype, "count": int(seen or info.count), **_span(t0, t1)})
+        span = spans.get(name)
+        t0, t1, seen = (span[0], span[1], span[2]) if span else (None, None, 0)
+        topics.append({"topic": name, "type": info.msgtype, "count": int(seen), **_span(t0, t1)})
     all_t = [v for s in spans.values() for v in s[:2]]
     out: dict[str, Any] = {
         "path": str(rec.path),
@@ -75,7 +78,8 @@ def summarize_recording(path: str | Path, *, decode_scan: bool = True, **options
     scan: dict[str, Any] = {"topic": rec.lidar_topic, "count": len(rec.scan_times_ns()) if rec.has_lidar else 0}
     if rec.has_lidar:
         t = rec.scan_times_ns()
-        scan.update(_span(int(t.min()), int(t.max())))
+        if len(t):  # (none where the listed count was wrong)
+            scan.update(_span(int(t.min()), int(t.max())))
         if decode_scan and len(t):
             try:
                 scan.update(_first_scan(rec))
@@ -84,12 +88,44 @@ def summarize_recording(path: str | Path, *, decode_scan: bool = True, **options
     else:
         scan["error"] = rec._no_lidar_message()
     out["scan"] = scan
+    out["notes"] = {k: v for k, v in rec.info.notes.items()}
     if rec.has_lidar and pose.get("topic") and scan.get("start_ns") is not None:
         # Ingest interpolates a pose at each scan stamp: both must be on one clock and overlap.
         lo, hi = max(scan["start_ns"], pose["start_ns"]), min(scan["end_ns"], pose["end_ns"])
         out["scan_pose_overlap_s"] = round(max(0, hi - lo) / 1e9, 6)
-    out["notes"] = {k: v for k, v in rec.info.notes.items()}
+        clocks = clock_mismatch((scan["start_ns"], scan["end_ns"]), (pose["start_ns"], pose["end_ns"]))
+        if clocks:
+            out["notes"]["clocks"] = clocks
+    counts = count_mismatch(rec.topics, {t["topic"]: t["count"] for t in topics})
+    if counts:
+        out["notes"]["counts"] = counts
     return out
+
+
+def _range(span: tuple[int, int]) -> str:
+    start = str(np.datetime64(int(span[0]), "ns"))[:23]
+    return f"{start} + {(span[1] - span[0]) / 1e9:.1f} s"
+
+
+def clock_mismatch(scans: tuple[int, int], poses: tuple[int, int]) -> str | None:
+    """One line with both time ranges where the scan and pose stamps (first, last in ns) do not overlap,
+    e.g. wall-clock scans and simulated-time poses; None where they do."""
+    if max(scans[0], poses[0]) <= min(scans[1], poses[1]):
+        return None
+    return (
+        f"the scan and pose clocks do not overlap: scans {_range(scans)}, poses {_range(poses)}; one is probably "
+        "wall-clock and the other simulated time (use_sim_time), so no scan gets a pose"
+    )
+
+
+def count_mismatch(listed: Mapping[str, TopicInfo], read: Mapping[str, int], limit: int = 5) -> str | None:
+    """One line naming the topics whose listed message count (bag metadata, MCAP statistics) is not the
+    number of messages read, or None where all agree."""
+    bad = [f"{t} {i.count} listed, {read.get(t, 0)} read" for t, i in sorted(listed.items()) if i.count != read.get(t, 0)]
+    if not bad:
+        return None
+    more = f" and {len(bad) - limit} more" if len(bad) > limit else ""
+    return "the recording's message counts differ from its messages: " + ", ".join(bad[:limit]) + more + "; counted by a scan"
 
 
 def _first_scan(rec: RosRecording) -> dict:

@@ -1,7 +1,7 @@
 """Which topics of a recording :class:`~.reader.RosRecording` reads, found by message type.
 
-Each role (LiDAR, IMU, GNSS, odometry) takes the busiest topic of its type unless one is given, which is
-then checked; the pose candidates are tried in the order NavSatFix, /tf, Odometry.
+Each role (IMU, GNSS, odometry) takes the busiest topic of its type unless one is given, which is then
+checked, the LiDAR the PointCloud2 topic with the largest clouds; the pose candidates are tried in the order NavSatFix, /tf, Odometry.
 """
 
 from __future__ import annotations
@@ -65,6 +65,31 @@ def pick_topic(
     return best.topic
 
 
+def pick_lidar(
+    path: Path, topics: Mapping[str, TopicInfo], override: str | None, points: Mapping[str, int], notes: dict
+) -> str | None:
+    """``override`` (checked), else the PointCloud2 topic with the most points per message (``points``: of a
+    sample message per topic), then the most messages: a radar target list or a cluster cloud sends more,
+    smaller clouds than the LiDAR. The choice and the alternatives go to ``notes["topic_choices"]["LiDAR"]``.
+    """
+    if override is not None or len(points) < 2:
+        return pick_topic(path, topics, "LiDAR", {POINTCLOUD2}, override, notes)
+    cands = [i for i in topics.values() if i.msgtype == POINTCLOUD2 and i.count > 0]
+    if not cands:
+        return None
+    ranked = sorted(cands, key=lambda i: (-points.get(i.topic, -1), -i.count, i.topic))
+    best = ranked[0]
+
+    def size(i: TopicInfo) -> str:
+        n = points.get(i.topic)
+        return f"{i.topic} ({'?' if n is None else n} points, {i.count} messages)"
+
+    if len(ranked) > 1:
+        others = ", ".join(size(i) for i in ranked[1:])
+        notes.setdefault("topic_choices", {})["LiDAR"] = f"{size(best)} chosen (most points per message) over {others}"
+    return best.topic
+
+
 def _tf_named(topics: Mapping[str, TopicInfo], name: str) -> str | None:
     return name if topics.get(name, TopicInfo("", "", 0)).msgtype == TFMESSAGE else None
 
@@ -88,9 +113,13 @@ def choose_topics(
     lidar_topic: str | None = None,
     pose_topic: str | None = None,
     imu_topic: str | None = None,
+    cloud_points: Mapping[str, int] | None = None,
 ) -> TopicChoice:
-    """The LiDAR, IMU, /tf, /tf_static and pose topics; overrides are checked (SourceError if unusable)."""
-    lidar = pick_topic(path, topics, "LiDAR", {POINTCLOUD2}, lidar_topic, notes)
+    """The LiDAR, IMU, /tf, /tf_static and pose topics; overrides are checked (SourceError if unusable).
+
+    ``cloud_points``: points in a sample message of each PointCloud2 topic (see :func:`pick_lidar`).
+    """
+    lidar = pick_lidar(path, topics, lidar_topic, cloud_points or {}, notes)
     imu = pick_topic(path, topics, "IMU", {IMU}, imu_topic, notes)
     tf, tf_static = _tf_named(topics, "/tf"), _tf_named(topics, "/tf_static")
     if pose_topic is not None:
