@@ -106,17 +106,47 @@ def inspect_recording(path: Path) -> bool:
     return True
 
 
+def _seconds(value: float | None, digits: int) -> str:
+    """A duration in seconds, or "-" where there is none (a topic without messages)."""
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+def _ros_title(info: dict, name: str) -> str:
+    """ "mcap-ros2 x.mcap: 11 messages over 1.0 s", "… 0 messages, no topics" for a file without any."""
+    head = f"{info['format']} {name}: {info['message_count']} messages"
+    if not info["topics"]:
+        return head + ", no topics"
+    return head + ("" if info["duration_s"] is None else f" over {info['duration_s']:.1f} s")
+
+
+def _ros_notes(info: dict) -> list[str]:
+    """One line each for how the recording was read and what ingest chose (from the summary's notes)."""
+    notes = info.get("notes", {})
+    lines = [f"index: {notes['index']}"] if notes.get("index") else []
+    lines += [f"{role}: {text}" for role, text in notes.get("topic_choices", {}).items()]
+    lines += [f"{key}: {notes[key]}" for key in ("counts", "clocks") if notes.get(key)]
+    return lines
+
+
 def inspect_ros(path: Path) -> bool:
     from topotraj.toolkit.sources.ros.summary import summarize_recording
 
     info = summarize_recording(path)
-    t = Table(title=f"{info['format']} {path.name}: {info['message_count']} messages over {info['duration_s']:.1f} s")
+    t = Table(title=escape(_ros_title(info, path.name)))
     for col in ("topic", "type", "count", "span (s)", "ingest uses as"):
         t.add_column(col)
     uses = {v: k for k, v in info["uses"].items() if v}
     for topic in info["topics"]:
-        t.add_row(topic["topic"], topic["type"], str(topic["count"]), f"{topic['duration_s']:.2f}", uses.get(topic["topic"], ""))
+        t.add_row(
+            escape(topic["topic"]),
+            escape(topic["type"] or "no schema"),
+            str(topic["count"]),
+            _seconds(topic["duration_s"], 2),
+            uses.get(topic["topic"], ""),
+        )
     console.print(t)
+    for line in _ros_notes(info):
+        console.print(escape(line))
     for key in ("scan", "pose"):
         if info.get(key):
             console.print(f"[bold]{key}:[/] " + escape(json.dumps(info[key], default=str)))
@@ -175,7 +205,7 @@ def inspect_command(
             try:
                 ok &= inspect_store(p)
             except StoreError as e:
-                console.print(f"[red]{escape(str(e))}[/]")
+                console.print(f"[red]{escape(str(e))}[/]", soft_wrap=True)
                 ok = False
         if preview is not None and stores:
             for p in stores:
