@@ -204,10 +204,26 @@ def world_from_network(net: RoadNetwork, drive: Drive, seed: int, extent_m: floa
             widths = [net.styles[e].width_m for e, (a, b) in enumerate(net.edges) if i in (a, b)]
             junctions.append((net.nodes[i, 0], net.nodes[i, 1], 0.5 * max(widths) + 1.5))
     junc = np.array(junctions, np.float64).reshape(-1, 3)
-    terrain = terrain_for(net.kind, seed)
-    boxes, cyl, ell, movers, crossings = populate(net.kind, seed, roads, junc, drive.path, terrain)
+    return _populated_world(
+        net.kind,
+        seed,
+        origin,
+        crs,
+        roads,
+        junc,
+        drive.path,
+        drive.path,
+        drive.centreline,
+        {"source": "network", "edges": int(near_drive.sum())},
+    )
+
+
+def _populated_world(profile, seed, origin, crs, roads, junc, scenery_path, drive_path, drive_centreline, meta) -> World:
+    """The world both builders end with: its terrain, the scenery placed along ``scenery_path``, and the drive."""
+    terrain = terrain_for(profile, seed)
+    boxes, cyl, ell, movers, crossings = populate(profile, seed, roads, junc, scenery_path, terrain)
     return World(
-        profile=net.kind,
+        profile=profile,
         seed=seed,
         origin_xy=origin,
         crs=crs,
@@ -219,9 +235,9 @@ def world_from_network(net: RoadNetwork, drive: Drive, seed: int, extent_m: floa
         cylinders=cyl,
         ellipsoids=ell,
         movers=movers,
-        drive_path=drive.path,
-        drive_centreline=drive.centreline,
-        meta={"source": "network", "edges": int(near_drive.sum())},
+        drive_path=drive_path,
+        drive_centreline=drive_centreline,
+        meta=meta,
     )
 
 
@@ -442,22 +458,15 @@ def world_from_track(track: PoseTrack, profile: str = "urban", seed: int = 0, si
                 merged.append((jx, jy, jr))
         junctions = merged
     junc = np.array(junctions, np.float64).reshape(-1, 3)
-    terrain = terrain_for(profile, seed)
-    boxes, cyl, ell, movers, crossings = populate(profile, seed, roads, junc, path, terrain)
-    return World(
-        profile=profile,
-        seed=seed,
-        origin_xy=origin,
-        crs=track.crs,
-        roads=roads,
-        junctions=junc,
-        crossings=crossings,
-        terrain=terrain,
-        boxes=boxes,
-        cylinders=cyl,
-        ellipsoids=ell,
-        movers=movers,
-        drive_path=drive_path,
-        drive_centreline=drive_centre,
-        meta={"source": track.source or "pose track", "revisited_share": float(covered.mean())},
+    return _populated_world(
+        profile,
+        seed,
+        origin,
+        track.crs,
+        roads,
+        junc,
+        path,
+        drive_path,
+        drive_centre,
+        {"source": track.source or "pose track", "revisited_share": float(covered.mean())},
     )
