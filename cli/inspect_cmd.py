@@ -13,7 +13,9 @@ from rich.table import Table
 
 from topotraj.schemas import errors as schema_errors
 from topotraj.toolkit.errors import StoreError
-from topotraj.toolkit.shards.store import ShardStore, find_stores
+from topotraj.toolkit.shards.layout import PARTIAL_SUFFIX
+from topotraj.toolkit.shards.store import ShardStore, describe_partial, find_stores
+from topotraj.toolkit.shards.verify import has_checksums, verify_store
 from topotraj.toolkit.sources import open_recording
 
 from ._common import console, fail, user_errors
@@ -26,8 +28,26 @@ def _span(t_ns: np.ndarray) -> str:
     return f"{start} + {(t_ns[-1] - t_ns[0]) / 1e9:.1f} s"
 
 
+def verify_problems(path: Path) -> bool:
+    """``--verify``: read every chunk of every array; one red line per problem. True when intact."""
+    problems = verify_store(path)
+    for p in problems:
+        console.print(f"[red]verify:[/] {escape(f'{path}: {p}')}", soft_wrap=True)
+    if not problems:
+        console.print(f"verify: {escape(str(path))}: every chunk of every array read back intact")
+    return not problems
+
+
+def _integrity(store: ShardStore) -> str:
+    if all(has_checksums(store.array(n).zarr_array) for n in store.names()) and store.checked:
+        return "crc32c on every chunk and shard index; every chunk stored"
+    return "[yellow]no chunk checksums[/] (written before topotraj checked them; still readable — re-ingest to add them)"
+
+
 def inspect_store(path: Path) -> bool:
     store = ShardStore(path)
+    for note in store.notes:
+        console.print(f"[yellow]note:[/] {escape(note)}")
     a = store.attrs
     problems = schema_errors("shard", a)
     t = Table(title=f"store {store.path}", show_header=False)
@@ -56,6 +76,7 @@ def inspect_store(path: Path) -> bool:
                 f"median {stats['route_distance_median_m']:.2f} m, max {stats['route_distance_max_m']:.2f} m, {stats.get('route_far_matches', 0)} > 5 m",
             )
     t.add_row("LiDAR BEV", "yes" if store.has_bev else "no")
+    t.add_row("integrity", _integrity(store))
     t.add_row("notes", escape(json.dumps(a["source"].get("notes", {}))))
     t.add_row("tool version", a.get("tool_version", "?"))
     console.print(t)
@@ -192,21 +213,30 @@ def inspect_command(
         None, "--preview", help="Stores: write a PNG of a few samples (BEV, route blue, ground truth red, past grey)."
     ),
     samples: int = typer.Option(6, "--samples", help="How many samples the preview shows."),
+    verify: bool = typer.Option(
+        False, "--verify", help="Stores: read every chunk of every array and check checksums, shapes, dtypes and attributes."
+    ),
 ) -> None:
     """Summarise a store, a map or a recording and validate it against its schema."""
     if not path.exists():
         fail(f"{path} does not exist")
     ok = True
+    if path.name.endswith(PARTIAL_SUFFIX) and path.is_dir():
+        fail(describe_partial(path))
     if path.suffix in (".geojson", ".json") and path.is_file():
         ok = inspect_map(path)
-    elif (path / "zarr.json").is_file() or (path.is_dir() and any(path.glob("*.zarr"))):
+    elif (path / "zarr.json").is_file() or (path.is_dir() and any(path.glob("*.zarr*"))):
         stores = find_stores(path)
+        for part in sorted(path.glob(f"*{PARTIAL_SUFFIX}")) if path.is_dir() else []:
+            console.print(f"[yellow]note:[/] {escape(describe_partial(part))}", soft_wrap=True)
         for p in stores:
             try:
                 ok &= inspect_store(p)
             except StoreError as e:
                 console.print(f"[red]{escape(str(e))}[/]", soft_wrap=True)
                 ok = False
+            if verify:
+                ok &= verify_problems(p)
         if preview is not None and stores:
             for p in stores:
                 out = preview if len(stores) == 1 else preview.with_name(f"{preview.stem}-{p.name[:-5]}{preview.suffix}")

@@ -25,7 +25,17 @@ from .maps.io import load_map, map_attrs  # noqa: F401  (load_map: also part of 
 from .maps.topomap import TopoMap
 from .progress import Progress
 from .shards import layout
-from .shards.store import begin_store, create_array, finish_store, is_complete, partial_path, store_path, write_arrays
+from .shards.store import (
+    begin_store,
+    create_array,
+    finish_store,
+    is_complete,
+    partial_path,
+    recover_store,
+    store_lock,
+    store_path,
+    write_arrays,
+)
 from .sources import SourceOptions, open_recording
 from .sources.sync import DEFAULT_MAX_GAP_NS, poses_at
 from .track import PoseTrack
@@ -128,8 +138,8 @@ def _open_resumable(final: Path, key: str):
     except Exception:
         return None
     attrs: dict[str, Any] = dict(g.attrs)  # JSON written by ingest
-    resume = attrs.get("resume", {})
-    if resume.get("key") != key:
+    resume = attrs.get("resume") or {}  # a partial left by ``topotraj label`` has ``resume: null``
+    if not isinstance(resume, dict) or resume.get("key") != key:
         return None
     return g, int(resume.get("bev_done", 0))
 
@@ -186,46 +196,48 @@ def ingest_recording(
     rec = open_recording(source_path, options.source_options)
     name = name or rec.info.name
     final = store_path(out_dir, name)
-    if is_complete(final) and not options.overwrite:
-        return IngestResult(str(source_path), final, int(_count(final)), True, {})
-    lidar = options.lidar and rec.has_lidar
-    if lidar:
-        track, scans = scan_aligned_track(rec)
-    else:
-        track, scans = rec.pose_track(), None
-    if len(track) < 2:
-        what = "scans with a pose" if lidar else "usable poses"
-        raise StoreError(f"{source_path}: only {len(track)} {what}; nothing to ingest")
-    keyframes = select_keyframes(track.xy, options.labels.keyframe_spacing_m)
-    stats: dict = {"frames": len(track), "keyframes": int(len(keyframes)), "bev": bool(lidar)}
-    arrays = track_arrays(track, keyframes)
-    if lidar:
-        assert scans is not None  # scan_aligned_track ran
-        scan_t = rec.scan_times_ns()
-        arrays["keyframes/scan_index"] = scans[keyframes]
-        arrays["keyframes/scan_dt_ns"] = scan_t[scans[keyframes]] - track.t_ns[keyframes]
-    if topomap is not None:
-        label_arr, label_stats = label_track(track, topomap, options.labels, options.grid, str(source_path), progress)
-        arrays.update(label_arr)
-        stats.update(label_stats)
-    key = _resume_key(source_path, options, topomap)
-    resumed = _open_resumable(final, key) if lidar else None
-    if resumed is not None:
-        group, bev_done = resumed
-        stats["resumed_at_keyframe"] = bev_done
-    else:
-        group, bev_done = begin_store(final, overwrite=True), 0
-        specs = layout.specs_by_name(options.grid, options.labels)
-        write_arrays(group, specs, arrays)
+    with store_lock(final):  # two ingests into one -o: the second stops at once
+        recover_store(final)
+        if is_complete(final) and not options.overwrite:
+            return IngestResult(str(source_path), final, int(_count(final)), True, {})
+        lidar = options.lidar and rec.has_lidar
         if lidar:
-            create_array(group, specs["bev"], len(keyframes))
-        group.attrs["resume"] = {"key": key, "bev_done": 0}
-    if lidar:
-        write_bev(group, rec, arrays["keyframes/scan_index"], bev_done, options, progress)
-    attrs = _stores_attrs(track, rec.info, options, topomap, stats, source_path)
-    attrs["resume"] = None
-    finish_store(group, final, attrs)
-    return IngestResult(str(source_path), final, int(stats.get("samples", 0)), False, stats)
+            track, scans = scan_aligned_track(rec)
+        else:
+            track, scans = rec.pose_track(), None
+        if len(track) < 2:
+            what = "scans with a pose" if lidar else "usable poses"
+            raise StoreError(f"{source_path}: only {len(track)} {what}; nothing to ingest")
+        keyframes = select_keyframes(track.xy, options.labels.keyframe_spacing_m)
+        stats: dict = {"frames": len(track), "keyframes": int(len(keyframes)), "bev": bool(lidar)}
+        arrays = track_arrays(track, keyframes)
+        if lidar:
+            assert scans is not None  # scan_aligned_track ran
+            scan_t = rec.scan_times_ns()
+            arrays["keyframes/scan_index"] = scans[keyframes]
+            arrays["keyframes/scan_dt_ns"] = scan_t[scans[keyframes]] - track.t_ns[keyframes]
+        if topomap is not None:
+            label_arr, label_stats = label_track(track, topomap, options.labels, options.grid, str(source_path), progress)
+            arrays.update(label_arr)
+            stats.update(label_stats)
+        key = _resume_key(source_path, options, topomap)
+        resumed = _open_resumable(final, key) if lidar else None
+        if resumed is not None:
+            group, bev_done = resumed
+            stats["resumed_at_keyframe"] = bev_done
+        else:
+            group, bev_done = begin_store(final, overwrite=True), 0
+            specs = layout.specs_by_name(options.grid, options.labels)
+            write_arrays(group, specs, arrays)
+            if lidar:
+                create_array(group, specs["bev"], len(keyframes))
+            group.attrs["resume"] = {"key": key, "bev_done": 0}
+        if lidar:
+            write_bev(group, rec, arrays["keyframes/scan_index"], bev_done, options, progress)
+        attrs = _stores_attrs(track, rec.info, options, topomap, stats, source_path)
+        attrs["resume"] = None
+        finish_store(group, final, attrs)
+        return IngestResult(str(source_path), final, int(stats.get("samples", 0)), False, stats)
 
 
 def _count(path: Path) -> int:

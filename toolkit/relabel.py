@@ -16,7 +16,7 @@ from .maps.io import map_attrs
 from .maps.topomap import TopoMap
 from .progress import Progress
 from .shards import layout
-from .shards.store import ShardStore, clone_store_for_rewrite, finish_store, write_arrays
+from .shards.store import ShardStore, clone_store_for_rewrite, finish_store, store_lock, write_arrays
 from .track import PoseTrack
 
 
@@ -45,8 +45,20 @@ def relabel_store(
     """Rewrite the label arrays of the store at ``path``; returns the new sample count.
 
     Arrays that do not change (track, keyframes, BEV) are hard-linked into the new version, which
-    replaces the old one only when complete.
+    replaces the old one only when complete. Holds the store's lock, like ingest.
     """
+    with store_lock(path):
+        return _relabel_locked(path, topomap, keyframe_spacing_m, include_current, progress)
+
+
+def _relabel_locked(
+    path: Path,
+    topomap: TopoMap,
+    keyframe_spacing_m: float | None,
+    include_current: bool | None,
+    progress: Progress | None,
+) -> int:
+    """:func:`relabel_store` with the lock held."""
     store = ShardStore(path)
     grid = BevGrid.from_dict(store.attrs["grid"])
     params = LabelParams.from_dict(store.attrs["label_params"])

@@ -1,30 +1,45 @@
-"""Writing and reading shard stores (zarr v3), atomically.
+"""Writing and reading shard stores (zarr v3), atomically and checksummed.
 
 A store is built under ``<name>.zarr.partial`` and renamed to ``<name>.zarr`` only once every array
 and the completion marker are written, so an interrupted run never leaves a store that looks
-finished. Unchanged arrays are hard-linked when a store is rewritten (``topotraj label``).
+finished. Unchanged arrays are hard-linked when a store is rewritten (``topotraj label``). Every chunk
+carries a crc32c and every chunk is written, even an empty one, so corruption and lost files are
+detected (:mod:`.verify`); reads that fail become one-line :class:`StoreError` messages.
 """
 
 from __future__ import annotations
 
+import fcntl
 import os
 import shutil
 import time
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 import zarr
-from zarr.codecs import BloscCodec
+from zarr.codecs import BloscCodec, Crc32cCodec
 
 from ..errors import StoreError
 from .layout import PARTIAL_SUFFIX, SCHEMA_NAME, SCHEMA_VERSION, STORE_SUFFIX, ArraySpec, chunking
+from .verify import INTEGRITY, layout_problems, missing_chunks
+
+LOCK_SUFFIX = ".lock"
+
+zarr.config.set({"array.write_empty_chunks": True})  # a missing chunk then always means a lost file
 
 
 def compressor(dtype: str) -> BloscCodec:
     """Blosc zstd level 3; byte-shuffle for multi-byte types. For uint8 rasters shuffling only hurts
     (a real KITTI BEV: 49 KB/sample unshuffled vs 85 KB bit-shuffled, and faster to decode)."""
     return BloscCodec(cname="zstd", clevel=3, shuffle="noshuffle" if np.dtype(dtype).itemsize == 1 else "shuffle")
+
+
+def compressors(dtype: str) -> tuple[BloscCodec, Crc32cCodec]:
+    """The bytes-to-bytes chain of every chunk: :func:`compressor`, then a crc32c of the compressed
+    bytes (shard indexes carry their own crc32c, zarr's default)."""
+    return compressor(dtype), Crc32cCodec()
 
 
 def store_path(out_dir: Path | str, name: str) -> Path:
@@ -55,7 +70,7 @@ def create_array(group: zarr.Group, spec: ArraySpec, n: int) -> zarr.Array:
         dtype=spec.dtype,
         chunks=chunks,
         shards=shards,
-        compressors=compressor(spec.dtype),
+        compressors=compressors(spec.dtype),
         fill_value=fill,
         dimension_names=None,
     )
@@ -73,6 +88,7 @@ def write_arrays(group: zarr.Group, specs: dict[str, ArraySpec], arrays: dict[st
 def begin_store(final: Path, overwrite: bool = False) -> zarr.Group:
     """Open a fresh partial store for ``final`` (a stale partial of an earlier run is discarded)."""
     final = Path(final)
+    recover_store(final)
     if final.exists() and not overwrite and is_complete(final):
         raise StoreError(f"{final} already exists and is complete; pass --overwrite to rebuild it")
     part = partial_path(final)
@@ -82,19 +98,89 @@ def begin_store(final: Path, overwrite: bool = False) -> zarr.Group:
     return zarr.open_group(str(part), mode="w", zarr_format=3)
 
 
+def _trash_path(final: Path) -> Path:
+    return final.with_name(f".{final.name}.old-{os.getpid()}-{time.time_ns()}")
+
+
 def finish_store(group: zarr.Group, final: Path, attrs: dict) -> Path:
-    """Write the attributes with the completion marker and move the partial store into place."""
+    """Write the attributes with the completion marker and move the partial store into place.
+
+    A kill between the two renames leaves no ``final`` but a complete partial: :func:`recover_store`
+    (run by every open) finishes the swap.
+    """
     final = Path(final)
-    group.attrs.update({**attrs, "schema": {"name": SCHEMA_NAME, "version": SCHEMA_VERSION}, "complete": True})
+    marker: dict[str, Any] = {
+        "schema": {"name": SCHEMA_NAME, "version": SCHEMA_VERSION},
+        "integrity": INTEGRITY,
+        "complete": True,
+    }
+    group.attrs.update({**attrs, **marker})
     part = partial_path(final)
     if final.exists():
-        trash = final.with_name(f".{final.name}.old-{os.getpid()}-{time.time_ns()}")
+        trash = _trash_path(final)
         os.replace(final, trash)
         os.replace(part, final)
         shutil.rmtree(trash, ignore_errors=True)
     else:
         os.replace(part, final)
     return final
+
+
+def _partial_is_finished(part: Path) -> bool:
+    """True when ``part`` got its completion marker (finish_store ran up to the renames)."""
+    try:
+        return bool(zarr.open_group(str(part), mode="r").attrs.get("complete", False))
+    except Exception:
+        return False
+
+
+def recover_store(final: Path) -> str | None:
+    """Finish a swap that a kill interrupted: when ``final`` is missing and its partial is complete,
+    rename the partial into place and drop old versions left aside. Returns a note, or None."""
+    final = Path(final)
+    if not final.name.endswith(STORE_SUFFIX):
+        return None
+    part = partial_path(final)
+    if final.exists() or not _partial_is_finished(part):
+        return None
+    os.replace(part, final)
+    for old in final.parent.glob(f".{final.name}.old-*"):
+        shutil.rmtree(old, ignore_errors=True)
+    return f"{final}: finished a store swap interrupted by a kill ({part.name} renamed to {final.name})"
+
+
+def _same_file(f: Any, path: Path) -> bool:
+    """True when open file ``f`` is still the file at ``path`` (not unlinked by a finishing writer)."""
+    try:
+        return os.fstat(f.fileno()).st_ino == os.stat(path).st_ino
+    except FileNotFoundError:
+        return False
+
+
+@contextmanager
+def store_lock(final: Path) -> Iterator[Path]:
+    """Hold an exclusive lock on the store ``final`` while it is written (``fcntl.flock`` of the file
+    ``<name>.zarr.lock`` beside it, removed on exit); a second writer gets a :class:`StoreError` at
+    once. The kernel releases the lock of a killed process; its file is reused by the next run."""
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    lock = final.with_name(final.name + LOCK_SUFFIX)
+    with open(lock, "a") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            held = not _same_file(f, lock)  # locked a file another writer just removed
+        except BlockingIOError:
+            held = True
+        if held:
+            raise StoreError(
+                f"{final} is being written by another topotraj ingest or label (lock {lock.name} is held); "
+                "wait for it to finish or write to another -o folder"
+            )
+        try:
+            yield lock
+        finally:
+            lock.unlink(missing_ok=True)  # while still locked: a waiting opener sees the inode change
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def clone_store_for_rewrite(src: Path, keep: Iterable[str]) -> zarr.Group:
@@ -128,20 +214,93 @@ def clone_store_for_rewrite(src: Path, keep: Iterable[str]) -> zarr.Group:
     return group
 
 
+def describe_partial(part: Path) -> str:
+    """One line on an unfinished ``<name>.zarr.partial``: what left it and what to run or delete."""
+    part = Path(part)
+    final = part.with_name(part.name[: -len(PARTIAL_SUFFIX)] + STORE_SUFFIX)
+    if _partial_is_finished(part):
+        return f"{part} is a finished store whose final rename was interrupted; topotraj inspect {final} completes it"
+    try:
+        resume = zarr.open_group(str(part), mode="r").attrs.get("resume")
+    except Exception:
+        resume = None
+    if isinstance(resume, dict) and resume.get("key"):
+        return f"{part} is an unfinished store (an ingest was interrupted); rerun the same topotraj ingest command to resume it, or delete {part}"
+    kept = f"{final} is unchanged" if final.exists() else f"{final} does not exist"
+    return f"{part} is an unfinished store (a topotraj label or ingest was interrupted; {kept}); rerun that command, or delete {part}"
+
+
+def _unreadable(store: Path, name: str, e: BaseException | str) -> StoreError:
+    reason = e if isinstance(e, str) else f"{type(e).__name__}: {e}".splitlines()[0][:200]
+    return StoreError(f"{store}: array {name} cannot be read ({reason}); run topotraj inspect --verify {store} and re-ingest")
+
+
+def _rows(key: Any, n: int) -> range | None:
+    """The first-axis rows a selection touches when it is an int or a slice there, else None (all)."""
+    first = key[0] if isinstance(key, tuple) and key else key
+    if isinstance(first, (int, np.integer)):
+        i = int(first) + (n if first < 0 else 0)
+        return range(i, i + 1)
+    if isinstance(first, slice):
+        r = range(n)[first]
+        return range(min(r), max(r) + 1) if len(r) else range(0, 0)
+    return None
+
+
+class CheckedArray:
+    """A zarr array whose reads fail with a one-line :class:`StoreError`: a chunk that does not decode
+    (checksum, decompression) or, in stores that write every chunk, a chunk file that is missing."""
+
+    def __init__(self, store: Path, name: str, arr: zarr.Array, all_chunks: bool):
+        self._store, self._name, self._arr, self._all_chunks = store, name, arr, all_chunks
+
+    def __getattr__(self, attr: str) -> Any:
+        return getattr(self._arr, attr)
+
+    @property
+    def zarr_array(self) -> zarr.Array:
+        """The wrapped zarr array (metadata; its reads are unchecked)."""
+        return self._arr
+
+    def __len__(self) -> int:
+        return int(self._arr.shape[0])
+
+    def __getitem__(self, key: Any) -> Any:
+        if self._all_chunks:
+            rows = _rows(key, int(self._arr.shape[0])) if self._arr.ndim else None
+            if rows is None or len(rows):
+                missing = missing_chunks(self._store / self._name, self._arr, rows)
+                if missing:
+                    raise _unreadable(self._store, self._name, f"chunk file {missing[0]} is missing")
+        try:
+            return self._arr[key]
+        except (IndexError, TypeError):
+            raise  # the caller's selection, not the store
+        except Exception as e:  # blosc, crc32c, truncated files: the store is corrupt
+            raise _unreadable(self._store, self._name, e) from None
+
+
 class ShardStore:
     """A finished shard store opened for reading.
 
-    Raises :class:`StoreError` for a missing, unfinished or unknown-version store, with what to run.
+    Raises :class:`StoreError` for a missing, unfinished, unknown-version or unreadable store (broken
+    metadata, arrays of the wrong dtype or shape, corrupt or missing chunks), with what to run.
     """
 
     def __init__(self, path: Path | str):
         self.path = Path(path)
+        note = recover_store(self.path)
+        self.notes = [note] if note else []
+        """What opening repaired (a store swap a kill interrupted)."""
         if not (self.path / "zarr.json").is_file():
             raise StoreError(f"{self.path} is not a topotraj shard store (no zarr.json); run topotraj ingest to make one")
-        self.group = zarr.open_group(str(self.path), mode="r")
-        attrs: dict[str, Any] = dict(self.group.attrs)  # JSON; the shard schema says what is there
+        try:
+            self.group = zarr.open_group(str(self.path), mode="r")
+            attrs: dict[str, Any] = dict(self.group.attrs)  # JSON; the shard schema says what is there
+        except Exception as e:  # JSONDecodeError, metadata errors
+            raise _unreadable(self.path, "/ (zarr.json)", e) from None
         schema = attrs.get("schema", {})
-        if schema.get("name") != SCHEMA_NAME:
+        if not isinstance(schema, dict) or schema.get("name") != SCHEMA_NAME:
             raise StoreError(f"{self.path} is a zarr group but not a topotraj shard store; run topotraj ingest to make one")
         if schema.get("version") != SCHEMA_VERSION:
             raise StoreError(
@@ -150,7 +309,14 @@ class ShardStore:
             )
         if not attrs.get("complete") or self.path.name.endswith(PARTIAL_SUFFIX):
             raise StoreError(f"{self.path} is incomplete (an ingest was interrupted); rerun the same topotraj ingest command")
+        problems = layout_problems(self.group, attrs)
+        if problems:
+            more = f" and {len(problems) - 1} more problem(s)" if len(problems) > 1 else ""
+            raise StoreError(f"{self.path}: {problems[0]}{more}; run topotraj inspect --verify {self.path} and re-ingest")
         self.attrs = attrs
+        integrity = attrs.get("integrity")
+        self.checked = isinstance(integrity, dict) and bool(integrity.get("all_chunks"))
+        """True for stores written with checksums and every chunk (older stores still open)."""
 
     @property
     def name(self) -> str:
@@ -164,8 +330,15 @@ class ShardStore:
         return "bev" in self.group
 
     def array(self, name: str) -> Any:
-        """The zarr array ``name`` (typed loosely: zarr types its reads as a union of scalars and arrays)."""
-        return self.group[name]
+        """The array ``name`` (typed loosely: zarr types its reads as a union of scalars and arrays);
+        its reads raise :class:`StoreError` on a corrupt or missing chunk."""
+        try:
+            arr = self.group[name]
+        except Exception as e:  # KeyError for a missing array, JSON or codec errors for broken metadata
+            raise _unreadable(self.path, name, e) from None
+        if not isinstance(arr, zarr.Array):
+            raise _unreadable(self.path, name, "a group, not an array")
+        return CheckedArray(self.path, name, arr, self.checked)
 
     def read(self, name: str) -> np.ndarray:
         return np.asarray(self.array(name)[...])
@@ -176,12 +349,17 @@ class ShardStore:
 
 
 def find_stores(path: Path | str) -> list[Path]:
-    """The complete stores at ``path``: the store itself, or every ``*.zarr`` directly inside it."""
+    """The complete stores at ``path``: the store itself, or every ``*.zarr`` directly inside it
+    (finishing swaps a kill interrupted, see :func:`recover_store`)."""
     path = Path(path)
+    if path.name.endswith(STORE_SUFFIX):
+        recover_store(path)
     if path.name.endswith(STORE_SUFFIX) and (path / "zarr.json").is_file():
         return [path]
     if path.is_file():
         raise StoreError(f"{path} is a file, not a shard store; pass a <name>.zarr store or the output folder of topotraj ingest")
     if not path.is_dir():
         raise StoreError(f"{path} does not exist; pass the output folder of topotraj ingest")
+    for part in path.glob(f"*{PARTIAL_SUFFIX}"):
+        recover_store(part.with_name(part.name[: -len(PARTIAL_SUFFIX)] + STORE_SUFFIX))
     return sorted(p for p in path.iterdir() if p.name.endswith(STORE_SUFFIX) and (p / "zarr.json").is_file())
