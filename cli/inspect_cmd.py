@@ -13,12 +13,13 @@ from rich.table import Table
 
 from topotraj.schemas import errors as schema_errors
 from topotraj.toolkit.errors import StoreError
+from topotraj.toolkit.maps._common import parse_json
 from topotraj.toolkit.shards.layout import PARTIAL_SUFFIX
 from topotraj.toolkit.shards.store import ShardStore, describe_partial, find_stores
 from topotraj.toolkit.shards.verify import has_checksums, verify_store
 from topotraj.toolkit.sources import open_recording
 
-from ._common import console, fail, user_errors
+from ._common import console, err_console, fail, user_errors
 
 
 def _span(t_ns: np.ndarray) -> str:
@@ -95,7 +96,7 @@ def inspect_store(path: Path) -> bool:
 def inspect_map(path: Path) -> bool:
     from topotraj.toolkit.maps.io import read_map
 
-    doc = json.loads(path.read_text())
+    doc = parse_json(path.read_bytes(), path, "rebuild it with topotraj build-map")
     problems = schema_errors("map", doc)
     m = read_map(path)
     lat0, lon0, lat1, lon1 = m.bbox_latlon()
@@ -233,7 +234,7 @@ def inspect_command(
             try:
                 ok &= inspect_store(p)
             except StoreError as e:
-                console.print(f"[red]{escape(str(e))}[/]", soft_wrap=True)
+                err_console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False, soft_wrap=True)
                 ok = False
             if verify:
                 ok &= verify_problems(p)

@@ -23,7 +23,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from topotraj.schemas import errors as schema_errors
-from topotraj.toolkit.errors import ConfigError
+from topotraj.toolkit.errors import ConfigError, read_text
 from topotraj.toolkit.grid import BevGrid
 
 PROFILES = ("paper", "lite")
@@ -146,11 +146,7 @@ def profile_path(name: str) -> Path:
 
 def _read_toml(path: Path) -> dict:
     try:
-        return tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(
-            f"config {path} does not exist; pass a shipped profile ({', '.join(PROFILES)}) or a TOML file"
-        ) from None
+        return tomllib.loads(read_text(path, f"a shipped profile ({', '.join(PROFILES)}) or a TOML file", ConfigError))
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"config {path} is not valid TOML: {e}") from None
 
@@ -200,6 +196,8 @@ def load_config(name_or_path: str | Path = "lite", overrides: Sequence[str] = ()
     """A shipped profile by name, or a TOML file, with ``--set`` overrides applied; validated."""
     text = str(name_or_path)
     path = profile_path(text) if text in PROFILES else Path(text)
+    if text not in PROFILES and path.suffix.lower() != ".toml":
+        raise ConfigError(f"config {text} is neither a shipped profile ({', '.join(PROFILES)}) nor a .toml file")
     doc = _read_toml(path)
     doc = apply_overrides(doc, overrides)
     return config_from_dict(doc, f"config {text}" + (" with --set " + " ".join(overrides) if overrides else ""))

@@ -22,7 +22,7 @@ from topotraj.models.data import input_batch, to_model_input
 from topotraj.models.nonlearned import NONLEARNED, predict
 from topotraj.models.training.checkpoint import check_grid, load_checkpoint, resolve_checkpoint
 from topotraj.models.zoo import ZooModel, build_model
-from topotraj.toolkit.errors import StoreError
+from topotraj.toolkit.errors import StoreError, reason
 from topotraj.toolkit.eval.evaluate import EvalBatch
 from topotraj.toolkit.eval.prediction import Prediction
 from topotraj.toolkit.files import sha256_file
@@ -58,9 +58,7 @@ def load_model(path: Path | str, device: str | torch.device = "cpu") -> LoadedMo
     try:
         model.load_state_dict(state["model"])
     except RuntimeError as e:
-        raise StoreError(
-            f"{ckpt_path}: the weights do not fit model {cfg.model.name} as configured ({str(e).splitlines()[0][:160]})"
-        ) from None
+        raise StoreError(f"{ckpt_path}: the weights do not fit model {cfg.model.name} as configured ({reason(e, 160)})") from None
     model.to(device).eval()
     return LoadedModel(model, cfg, grid, params, ckpt_path, int(state.get("epoch", 0)))
 

@@ -29,3 +29,30 @@ class StoreError(TopotrajError):
 
 class ConfigError(TopotrajError):
     """A configuration value is inconsistent (e.g. a grid whose extent is not a multiple of its cell)."""
+
+
+def reason(err: BaseException, limit: int = 240) -> str:
+    """``Type: message`` of an exception on one line, at most ``limit`` characters of message (a type
+    definition that a library quotes whole is cut); the type alone where the message is empty."""
+    text = " ".join(str(err).split()).rstrip(".")
+    if len(text) > limit:
+        text = text[: limit - 1].rstrip() + "…"
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+def read_text(path, what: str, error: type[TopotrajError] = InputFormatError) -> str:
+    """The UTF-8 text of ``path`` (a BOM is dropped); ``error`` naming the file and ``what`` it should be
+    when it is missing, a folder, unreadable or not text."""
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        return path.read_bytes().decode("utf-8-sig")
+    except FileNotFoundError:
+        raise error(f"{path} does not exist; pass {what}") from None
+    except IsADirectoryError:
+        raise error(f"{path} is a folder; pass {what}") from None
+    except UnicodeDecodeError as e:
+        raise error(f"{path} is not text (byte {e.start} is not UTF-8); pass {what}") from None
+    except OSError as e:
+        raise error(f"{path} cannot be read ({reason(e)}); pass {what}") from None

@@ -22,7 +22,7 @@ from typing import Any
 
 import torch
 
-from topotraj.toolkit.errors import ConfigError, StoreError
+from topotraj.toolkit.errors import ConfigError, StoreError, reason
 from topotraj.toolkit.files import sha256_file
 from topotraj.toolkit.grid import BevGrid
 
@@ -67,7 +67,7 @@ def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dic
         state = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # torch raises many types for a damaged or non-torch file
         raise StoreError(
-            f"{path} is not a readable checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:120]}); "
+            f"{path} is not a readable checkpoint ({reason(e, 120)}); "
             "it may be truncated or from another tool; retrain or pass another file"
         ) from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:

@@ -21,7 +21,7 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec, Crc32cCodec
 
-from ..errors import StoreError
+from ..errors import StoreError, reason
 from .layout import PARTIAL_SUFFIX, SCHEMA_NAME, SCHEMA_VERSION, STORE_SUFFIX, ArraySpec, chunking
 from .verify import INTEGRITY, layout_problems, missing_chunks
 
@@ -240,8 +240,8 @@ def describe_partial(part: Path) -> str:
 
 
 def _unreadable(store: Path, name: str, e: BaseException | str) -> StoreError:
-    reason = e if isinstance(e, str) else f"{type(e).__name__}: {e}".splitlines()[0][:200]
-    return StoreError(f"{store}: array {name} cannot be read ({reason}); run topotraj inspect --verify {store} and re-ingest")
+    why = e if isinstance(e, str) else reason(e, 200)
+    return StoreError(f"{store}: array {name} cannot be read ({why}); run topotraj inspect --verify {store} and re-ingest")
 
 
 def _rows(key: Any, n: int) -> range | None:

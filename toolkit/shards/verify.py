@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import zarr
 
+from ..errors import reason
 from ..grid import BevGrid
 from ..labels.samples import LabelParams
 from .layout import LABEL_ARRAYS, ArraySpec, specs_by_name
@@ -59,20 +60,16 @@ def missing_chunks(path: Path, arr: zarr.Array, rows: range | None = None) -> li
     return [k for k in keys if not (path / k).is_file()]
 
 
-def _reason(e: BaseException) -> str:
-    return f"{type(e).__name__}: {e}".splitlines()[0][:200]
-
-
 def expected_specs(attrs: dict[str, Any]) -> tuple[dict[str, ArraySpec], list[str]]:
     """(array specs, problems) from a store's ``grid`` and ``label_params`` attributes."""
     try:
         grid = BevGrid.from_dict(attrs["grid"])
     except Exception as e:  # any malformed JSON value
-        return {}, [f"attribute grid does not parse ({_reason(e)})"]
+        return {}, [f"attribute grid does not parse ({reason(e, 200)})"]
     try:
         params = LabelParams.from_dict(attrs["label_params"])
     except Exception as e:
-        return {}, [f"attribute label_params does not parse ({_reason(e)})"]
+        return {}, [f"attribute label_params does not parse ({reason(e, 200)})"]
     return specs_by_name(grid, params), []
 
 
@@ -86,7 +83,7 @@ def open_arrays(group: zarr.Group, names: list[str]) -> tuple[dict[str, zarr.Arr
         except KeyError:
             continue
         except Exception as e:  # broken zarr.json: JSON, codec or metadata errors
-            problems.append(f"array {name}: metadata cannot be read ({_reason(e)})")
+            problems.append(f"array {name}: metadata cannot be read ({reason(e, 200)})")
             continue
         if isinstance(node, zarr.Array):
             out[name] = node
@@ -141,7 +138,7 @@ def _chunk_problems(path: Path, name: str, arr: zarr.Array, all_chunks: bool) ->
         try:
             arr[a : a + step] if arr.ndim else arr[...]
         except Exception as e:  # blosc, crc32c, short reads: all mean a corrupt chunk
-            problems.append(f"array {name}: rows {a}–{min(a + step, n) - 1} cannot be read ({_reason(e)})")
+            problems.append(f"array {name}: rows {a}–{min(a + step, n) - 1} cannot be read ({reason(e, 200)})")
     return problems
 
 
@@ -171,7 +168,7 @@ def verify_store(path: Path | str) -> list[str]:
         group = zarr.open_group(str(path), mode="r")
         attrs: dict[str, Any] = dict(group.attrs)
     except Exception as e:
-        return [f"zarr.json: cannot be read ({_reason(e)})"]
+        return [f"zarr.json: cannot be read ({reason(e, 200)})"]
     problems = layout_problems(group, attrs)
     names = sorted(k for k, node in group.members(max_depth=None) if isinstance(node, zarr.Array)) if not problems else []
     if problems:  # a broken layout may hide arrays from members(): open what the layout names

@@ -88,8 +88,11 @@ def looks_like_reference_csv(path: Path) -> bool:
     """True for a file whose first line reads as ``time,lat,lon,alt,0`` with a UNIX time."""
     if not path.is_file() or path.suffix.lower() != ".csv":
         return False
-    with open(path) as f:
-        first = f.readline().split(",")
+    try:
+        with open(path, encoding="utf-8") as f:
+            first = f.readline().split(",")
+    except (OSError, UnicodeDecodeError):  # not text: not this format
+        return False
     try:
         return len(first) == 5 and float(first[0]) > 1e8 and abs(float(first[1])) <= 90
     except ValueError:
