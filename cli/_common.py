@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import math
 import sys
 from typing import Callable, NoReturn, TypeVar
 
@@ -18,6 +19,20 @@ console = Console(width=_WIDTH)
 err_console = Console(stderr=True, width=_WIDTH)
 
 F = TypeVar("F", bound=Callable)
+
+
+def positive(value: float | None) -> float | None:
+    """Option callback: a finite number > 0 (None passes: the option was not given)."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise typer.BadParameter(f"must be a positive finite number (got {value:g})")
+    return value
+
+
+def finite(value: float | None) -> float | None:
+    """Option callback: a finite number (None passes)."""
+    if value is not None and not math.isfinite(value):
+        raise typer.BadParameter(f"must be a finite number (got {value:g})")
+    return value
 
 
 def fail(message: str, code: int = 1) -> NoReturn:

@@ -28,7 +28,7 @@ from topotraj.toolkit.maps.build import build_map
 from topotraj.toolkit.maps.io import load_map, write_map
 from topotraj.toolkit.synth.synthesise import SynthRequest, synthesise
 
-from ._common import console, user_errors
+from ._common import console, positive, user_errors
 from .evaluate import comparison_table, run_eval, short_names
 from .progress import stage_bars
 from .train import train_with_bars
@@ -43,14 +43,23 @@ short training drive that is what lets a few minutes of CPU training beat consta
 def demo_command(
     out: Path = typer.Option(Path("demo-output"), "--out", help="Folder for everything the demo writes."),
     seed: int = typer.Option(
-        1, "--seed", help="Seed of the training world and drive; the test drive uses seed + 2 (another town of the same kind)."
+        1,
+        "--seed",
+        min=0,
+        help="Seed of the training world and drive; the test drive uses seed + 2 (another town of the same kind).",
     ),
-    length_m: float = typer.Option(1200.0, "--length-m", help="Length of the generated training drive in metres."),
-    test_length_m: float = typer.Option(600.0, "--test-length-m", help="Length of the generated test drive in metres."),
-    epochs: int = typer.Option(16, "--epochs", help="Epochs of lite training (a few minutes on two CPU cores)."),
+    length_m: float = typer.Option(
+        1200.0, "--length-m", callback=positive, help="Length of the generated training drive in metres."
+    ),
+    test_length_m: float = typer.Option(
+        600.0, "--test-length-m", callback=positive, help="Length of the generated test drive in metres."
+    ),
+    epochs: int = typer.Option(16, "--epochs", min=1, help="Epochs of lite training (a few minutes on two CPU cores)."),
     paper_input: bool = typer.Option(False, "--paper-input", help="Train on BEV + route only (no past channel), as the paper."),
     device: str = typer.Option("cpu", "--device", help="cpu | cuda."),
-    pictures: int = typer.Option(6, "--pictures", help="How many test samples to draw (worst by the trained model's FDE)."),
+    pictures: int = typer.Option(
+        6, "--pictures", min=0, help="How many test samples to draw (worst by the trained model's FDE)."
+    ),
     overwrite: bool = typer.Option(
         False, "--overwrite", help="Retrain from scratch instead of continuing the run an earlier demo left."
     ),

@@ -138,7 +138,7 @@ def eval_command(
         help="With --export-mcap: add each keyframe's LiDAR scan, read from the recording the store was ingested from.",
     ),
     device: str = typer.Option("cpu", "--device", help="For trained models: cpu | cuda."),
-    batch_size: int = typer.Option(64, "--batch-size", help="For trained models: samples per inference batch."),
+    batch_size: int = typer.Option(64, "--batch-size", min=1, help="For trained models: samples per inference batch."),
 ) -> None:
     """Evaluate predictors on labelled stores and print a table per recording and overall."""
     if metric not in ("paper", "aligned"):

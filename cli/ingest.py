@@ -19,7 +19,7 @@ from topotraj.toolkit.relabel import relabel_store
 from topotraj.toolkit.shards.store import find_stores
 from topotraj.toolkit.sources import SourceOptions
 
-from ._common import console, err_console, fail, user_errors
+from ._common import console, err_console, fail, finite, positive, user_errors
 from .progress import make_progress, stage_bars
 
 
@@ -39,7 +39,9 @@ def ingest_command(
         help="Topometric map (build-map output or any click file) to label against: once for all recordings, or once per recording in the same order.",
     ),
     overwrite: bool = typer.Option(False, "--overwrite", help="Rebuild stores that are already complete (default: skip them)."),
-    keyframe_spacing: float = typer.Option(2.0, "--keyframe-spacing", help="Keep a frame every this many metres of travel."),
+    keyframe_spacing: float = typer.Option(
+        2.0, "--keyframe-spacing", callback=positive, help="Keep a frame every this many metres of travel."
+    ),
     include_current: bool = typer.Option(
         True,
         "--include-current/--exclude-current",
@@ -48,7 +50,9 @@ def ingest_command(
     no_calib: bool = typer.Option(
         False, "--no-calib", help="KITTI: ignore calib_imu_to_velo.txt and use the default extrinsics."
     ),
-    sensor_height: float = typer.Option(1.73, "--sensor-height", help="LiDAR height above the ground in metres (z shift)."),
+    sensor_height: float = typer.Option(
+        1.73, "--sensor-height", callback=finite, help="LiDAR height above the ground in metres (z shift)."
+    ),
     lidar_topic: Optional[str] = typer.Option(
         None, "--lidar-topic", help="MCAP/bag: PointCloud2 topic (default: found by type)."
     ),
@@ -56,10 +60,10 @@ def ingest_command(
     imu_topic: Optional[str] = typer.Option(None, "--imu-topic", help="MCAP/bag: Imu topic for the heading."),
     frame: Optional[str] = typer.Option(None, "--frame", help="MCAP/bag: vehicle frame (tf child), e.g. base_link."),
     intensity_max: Optional[float] = typer.Option(
-        None, "--intensity-max", help="MCAP/bag: sensor intensity that maps to 1.0 (default per sensor)."
+        None, "--intensity-max", callback=positive, help="MCAP/bag: sensor intensity that maps to 1.0 (default per sensor)."
     ),
     no_lidar: bool = typer.Option(False, "--no-lidar", help="Ingest poses and labels only, skip the LiDAR BEV."),
-    workers: int = typer.Option(1, "--workers", help="Recordings ingested in parallel (processes)."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Recordings ingested in parallel (processes)."),
     crs: Optional[str] = typer.Option(
         None, "--crs", help="Projected CRS for the poses, e.g. EPSG:32632 (default: the UTM zone of the data)."
     ),
@@ -129,7 +133,7 @@ def label_command(
     data: Path = typer.Argument(..., help="A store or the output folder of topotraj ingest."),
     map_path: Path = typer.Option(..., "--map", help="Topometric map to (re)label against."),
     keyframe_spacing: Optional[float] = typer.Option(
-        None, "--keyframe-spacing", help="New keyframe spacing in metres (only for stores without LiDAR BEV)."
+        None, "--keyframe-spacing", callback=positive, help="New keyframe spacing in metres (only for stores without LiDAR BEV)."
     ),
     include_current: Optional[bool] = typer.Option(
         None, "--include-current/--exclude-current", help="Ground truth starts at the current keyframe or the next one."

@@ -213,7 +213,7 @@ def inspect_command(
     preview: Optional[Path] = typer.Option(
         None, "--preview", help="Stores: write a PNG of a few samples (BEV, route blue, ground truth red, past grey)."
     ),
-    samples: int = typer.Option(6, "--samples", help="How many samples the preview shows."),
+    samples: int = typer.Option(6, "--samples", min=1, help="How many samples the preview shows."),
     verify: bool = typer.Option(
         False, "--verify", help="Stores: read every chunk of every array and check checksums, shapes, dtypes and attributes."
     ),

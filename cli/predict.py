@@ -41,7 +41,7 @@ def predict_command(
     ),
     pose_topic: Optional[str] = typer.Option(None, "--pose-topic", help="MCAP/bag: NavSatFix, Odometry or /tf topic for poses."),
     device: str = typer.Option("cpu", "--device", help="For trained models: cpu | cuda."),
-    batch_size: int = typer.Option(64, "--batch-size", help="Keyframes per inference batch."),
+    batch_size: int = typer.Option(64, "--batch-size", min=1, help="Keyframes per inference batch."),
 ) -> None:
     """Predict the path ahead at every keyframe, also the last ones that have no future yet."""
     if out.suffix not in FORMATS:

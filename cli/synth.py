@@ -11,7 +11,7 @@ from rich.markup import escape
 from topotraj.toolkit.synth.kitti_sim import write_kitti_sim
 from topotraj.toolkit.synth.synthesise import FORMATS, Format, SynthRequest, synthesise
 
-from ._common import console, fail, user_errors
+from ._common import console, fail, positive, user_errors
 from .progress import stage_bars
 
 synth_app = typer.Typer(
@@ -31,8 +31,12 @@ def synth_command(
     from_drive: Optional[Path] = typer.Option(
         None, "--from-drive", help="Lay the world under this recording's real pose track (e.g. a KITTI OXTS drive)."
     ),
-    length_m: float = typer.Option(600.0, "--length-m", help="Length of the generated drive in metres (without --from-drive)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the world, drive, sensor noise and clicks: same seed, same bytes."),
+    length_m: float = typer.Option(
+        600.0, "--length-m", callback=positive, help="Length of the generated drive in metres (without --from-drive)."
+    ),
+    seed: int = typer.Option(
+        0, "--seed", min=0, help="Seed of the world, drive, sensor noise and clicks: same seed, same bytes."
+    ),
     every: int = typer.Option(1, "--every", help="Synthesise LiDAR only for every k-th frame."),
     keyframes: bool = typer.Option(False, "--keyframes", help="Synthesise LiDAR only for the ≥ 2 m keyframes."),
     name: str = typer.Option("synth", "--name", help="File stem of the MCAP/bag and click files."),
@@ -78,9 +82,9 @@ def kitti_sim_command(
     out: Path = typer.Option(..., "--out", help="Output folder (a KITTI raw root: <date>/<drive>_sync)."),
     shared: Path = typer.Option(Path("../shared/data"), "--shared", help="Folder holding kitti-oxts/ and kitti-topometric/."),
     sequences: str = typer.Option("00,02,05,07,08,09,10", "--sequences", help="KITTI odometry sequences to render."),
-    every: int = typer.Option(1, "--every", help="With --all-frames: every k-th frame."),
+    every: int = typer.Option(1, "--every", min=1, help="With --all-frames: every k-th frame."),
     all_frames: bool = typer.Option(False, "--all-frames", help="Render every frame, not only the keyframes."),
-    seed: int = typer.Option(0, "--seed", help="World seed."),
+    seed: int = typer.Option(0, "--seed", min=0, help="World seed."),
 ) -> None:
     """LiDAR for the seven shared KITTI drives along their real OXTS, next to their real clicked maps."""
     seqs = [s.strip() for s in sequences.split(",") if s.strip()]

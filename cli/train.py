@@ -28,9 +28,11 @@ def train_command(
     ),
     epochs: Optional[int] = typer.Option(None, "--epochs", help="Epochs of the schedule (overrides train.epochs)."),
     until: Optional[int] = typer.Option(
-        None, "--until", help="Stop after this epoch; --resume later continues the same schedule."
+        None, "--until", min=1, help="Stop after this epoch; --resume later continues the same schedule."
     ),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Seed of initialisation, sampling and augmentation (train.seed)."),
+    seed: Optional[int] = typer.Option(
+        None, "--seed", min=0, help="Seed of initialisation, sampling and augmentation (train.seed)."
+    ),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from checkpoints/last.pt."),
     overrides: Optional[List[str]] = typer.Option(None, "--set", help="Override a config value: section.key=value (repeatable)."),
     device: str = typer.Option("cpu", "--device", help="cpu | cuda (| cuda:N)."),

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..geo import world_to_ego
 from ..track import PoseTrack
 from .keyframes import select_keyframes
@@ -30,6 +32,17 @@ class LabelParams:
     road_width_m: float = 2.0
     target_scale: float = 0.25
     route: RouteParams = field(default_factory=RouteParams)
+
+    def __post_init__(self) -> None:
+        for name in ("keyframe_spacing_m", "road_width_m", "target_scale"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"label parameter {name} must be a positive finite number (got {value})")
+        if self.num_future < 1 or self.num_past < 0 or not 0 <= self.min_past <= self.num_past:
+            raise ConfigError(
+                f"label parameters need num_future ≥ 1 and 0 ≤ min_past ≤ num_past "
+                f"(got {self.num_future}, {self.min_past}, {self.num_past})"
+            )
 
     def to_dict(self) -> dict:
         return asdict(self)
