@@ -1,11 +1,15 @@
 #!/usr/bin/env bash
-# The paper's tables on kitti-sim (and the rural benchmark): render, ingest, train every model, evaluate.
-# Every step is resumable: rerun the script after a stop and it continues where it was (finished steps are
-# skipped, an interrupted training continues with --resume). Long: hours on a 2-core CPU (see docs/results.md).
+# The paper's tables on kitti-sim and a synthetic rural benchmark: render, ingest, train every model, evaluate,
+# write the tables of docs/results.md. Every step is resumable: rerun the script after a stop and it continues
+# where it was (finished steps are skipped, an interrupted training continues with --resume). Long: days of CPU
+# on a 2-core machine for every model (see docs/results.md for what one session gets through).
 #
-#   bench/reproduce.sh                 # everything, into reproduce/
+#   bench/reproduce.sh                      # everything, into reproduce/
 #   OUT=/data/r EPOCHS=40 MODELS="topotraj mtp" bench/reproduce.sh
-#   NICE=19 bench/reproduce.sh         # in the background, below other work
+#   NICE=19 bench/reproduce.sh              # in the background, below other work
+#   ONLY=eval bench/reproduce.sh            # evaluate the checkpoints there are now (also runs in progress) and
+#                                           # write the tables; no training
+#   RURAL=0 bench/reproduce.sh              # kitti-sim only
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-reproduce}
@@ -13,12 +17,35 @@ SHARED=${SHARED:-../shared/data}
 EPOCHS=${EPOCHS:-40}
 CONFIG=${CONFIG:-lite}
 MODELS=${MODELS:-"topotraj mtp multipath covernet heatmap-only topotraj-t0 topotraj-t1 topotraj-t2 topotraj-t3"}
+RURAL_MODELS=${RURAL_MODELS:-"topotraj mtp multipath covernet"}
+ONLY=${ONLY:-all}
+RURAL=${RURAL:-1}
 T="nice -n ${NICE:-0} .venv/bin/topotraj"
 M=$SHARED/kitti-topometric
 K=$OUT/kitti-sim
-mkdir -p "$OUT"
+mkdir -p "$OUT/eval"
 
 step() { echo "== $(date -u +%FT%TZ) $*" | tee -a "$OUT/steps.log"; }
+
+# train MODEL DATA RUN: one model, resumable; a finished run has RUN/done
+train() {
+  local model=$1 data=$2 run=$3 resume=""
+  if [ -f "$run/done" ]; then return; fi
+  [ -f "$run/checkpoints/last.pt" ] && resume="--resume"
+  step "train $model on $data ($CONFIG, $EPOCHS epochs) $resume"
+  ( time $T train --data "$data" --out "$run" --model "$model" --config "$CONFIG" --epochs "$EPOCHS" --seed 0 $resume ) \
+    2>&1 | tee -a "$OUT/train-$(basename "$(dirname "$run")")-$model.log" | grep -E "^epoch|^done|^real"
+  touch "$run/done"
+}
+
+# models RUNS: --model arguments for every run folder that has a checkpoint (finished or not)
+models() {
+  local runs=$1 args=()
+  for model in $MODELS; do
+    [ -f "$runs/$model/checkpoints/last.pt" ] && args+=(--model "$runs/$model/checkpoints/last.pt")
+  done
+  echo "${args[@]}"
+}
 
 # 1. synthetic HDL-64E scans along the seven real KITTI drives (keyframes only)
 if [ ! -f "$OUT/render.done" ]; then
@@ -39,25 +66,61 @@ if [ ! -f "$OUT/ingest.done" ]; then
 fi
 
 # 3. train every model (last.pt is evaluated: nothing is selected on the test drives)
-for model in $MODELS; do
-  run="$OUT/runs/$model"
-  if [ -f "$run/done" ]; then continue; fi
-  resume=""; [ -f "$run/checkpoints/last.pt" ] && resume="--resume"
-  step "train $model ($CONFIG, $EPOCHS epochs) $resume"
-  ( time $T train --data "$OUT/train" --out "$run" --model "$model" --config "$CONFIG" --epochs "$EPOCHS" --seed 0 $resume ) \
-    2>&1 | tee -a "$OUT/train-$model.log" | grep -E "^epoch|^done|^real"
-  touch "$run/done"
-done
+if [ "$ONLY" != eval ]; then
+  for model in $MODELS; do train "$model" "$OUT/train" "$OUT/runs/$model"; done
+fi
 
-# 4. evaluate: Table A (every model and the baselines per test sequence), Table B (offsets 0-3 m, 3 repeats)
+# 4. evaluate on KITTI-08/09/10. Tables A and C: every model and both baselines at route offset 0, both metric
+#    variants. Table B: the full model at offsets 0-3 m, 3 repeats (with the offset plot). Pictures: the full model
+#    and the baselines on the worst and on random samples of each sequence.
+args=$(models "$OUT/runs")
+full="$OUT/runs/topotraj/checkpoints/last.pt"
 for seq in 08 09 10; do
   for metric in paper aligned; do
     step "eval KITTI-$seq ($metric)"
-    args=()
-    for model in $MODELS; do args+=(--model "$OUT/runs/$model/checkpoints/last.pt"); done
-    $T eval "${args[@]}" --model const-vel --model route --data "$OUT/test$seq" --perturb 0,1,2,3 --repeats 3 \
-      --metric "$metric" --report "$OUT/eval/kitti-$seq-$metric.json" \
-      $([ "$metric" = paper ] && echo --pictures "$OUT/eval/pictures-$seq" --samples 8)
+    # shellcheck disable=SC2086  # one word per argument
+    $T eval $args --model const-vel --model route --data "$OUT/test$seq" --perturb 0 --metric "$metric" \
+      --report "$OUT/eval/kitti-$seq-$metric.json"
   done
+  if [ -f "$full" ]; then
+    step "eval KITTI-$seq (route offsets 0-3 m)"
+    $T eval --model "$full" --model const-vel --model route --data "$OUT/test$seq" --perturb 0,1,2,3 --repeats 3 \
+      --report "$OUT/eval/kitti-$seq-offsets.json"
+    for select in worst random; do
+      $T eval --model "$full" --model const-vel --model route --data "$OUT/test$seq" --perturb 0 \
+        --pictures "$OUT/eval/pictures-$seq-$select" --samples 6 --select "$select" --report "$OUT/eval/pictures-$seq-$select.json"
+    done
+  fi
 done
-step "done: reports in $OUT/eval/"
+
+# 5. rural: Pandar64 on unpaved tracks, training and test regions from different seeds (another world each)
+if [ "$RURAL" = 1 ]; then
+  R=$OUT/rural
+  if [ ! -f "$R/render.done" ]; then
+    step "render rural"
+    $T synth --env rural --keyframes --seed 11 --length-m 6000 --out "$R/train-src" --name rural-train
+    $T synth --env rural --keyframes --seed 12 --length-m 2000 --out "$R/test-src" --name rural-test
+    touch "$R/render.done"
+  fi
+  if [ ! -f "$R/ingest.done" ]; then
+    step "ingest rural"
+    for part in train test; do
+      $T ingest "$R/$part-src"/kitti/*/*_sync --map "$R/$part-src/clicks/rural-${part}_hmi.csv" -o "$R/$part"
+    done
+    touch "$R/ingest.done"
+  fi
+  if [ "$ONLY" != eval ]; then
+    for model in $RURAL_MODELS; do train "$model" "$R/train" "$R/runs/$model"; done
+  fi
+  rargs=$(MODELS=$RURAL_MODELS models "$R/runs")
+  for metric in paper aligned; do
+    step "eval rural ($metric)"
+    # shellcheck disable=SC2086
+    $T eval $rargs --model const-vel --model route --data "$R/test" --perturb 0 --metric "$metric" \
+      --report "$OUT/eval/rural-$metric.json"
+  done
+fi
+
+# 6. the tables of docs/results.md
+.venv/bin/python bench/results.py --out "$OUT" --doc docs/results.md
+step "done: reports in $OUT/eval/, tables in docs/results.md"
