@@ -172,3 +172,46 @@ def test_chunks_of_fill_values_are_stored_too(tmp_path):
     array_for_write(group, "bev")[64:] = 0
     keys = expected_chunk_keys(arr)
     assert len(keys) > 1 and all((tmp_path / "x.zarr.partial" / "bev" / k).is_file() for k in keys)
+
+
+@pytest.fixture(scope="module")
+def lidar_store(tmp_path_factory):
+    from conftest import make_lidar_drive
+
+    root = tmp_path_factory.mktemp("lidar")
+    drive, clicks = make_lidar_drive(root / "rec", length_m=300, points=500)
+    return ingest_recording(drive, root / "out", load_map(clicks)).store, clicks
+
+
+@pytest.mark.parametrize("damage", ["bev", "future", "track/pose"])
+def test_eval_label_and_train_refuse_a_damaged_store_in_one_line(lidar_store, damage, tmp_path):
+    """Each command that reads the damaged array stops with one line naming it (const-vel never reads the BEV,
+    label rewrites the labels from track/*, so those runs are not expected to fail)."""
+    import shutil
+
+    from typer.testing import CliRunner
+
+    from topotraj.cli.app import app
+
+    src, clicks = lidar_store
+    store = tmp_path / src.name
+    shutil.copytree(src, store)
+    if damage == "bev":
+        shard = store / "bev" / "c" / "1" / "0" / "0" / "0"
+        data = bytearray(shard.read_bytes())
+        data[200:220] = bytes(b ^ 0xFF for b in data[200:220])
+        shard.write_bytes(bytes(data))
+    else:
+        next(p for p in (store / damage / "c").rglob("*") if p.is_file()).unlink()
+    train = ["train", "--data", store, "--out", tmp_path / "run", "--epochs", "1", "--set", "train.batch_size=8"]
+    runs = {
+        "bev": {"train": train},
+        "future": {"eval": ["eval", "--model", "const-vel", "--data", store], "train": train},
+        "track/pose": {"label": ["label", store, "--map", clicks]},
+    }[damage]
+    for command, args in runs.items():
+        result = CliRunner().invoke(app, [str(a) for a in args])
+        assert result.exit_code == 1, (command, result.exception, result.stdout)
+        errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]  # progress bars aside
+        assert len(errors) == 1 and f"array {damage} cannot be read" in errors[0], (command, result.stderr)
+        assert "Traceback" not in result.stderr
