@@ -58,6 +58,11 @@ def ingest_command(
     intensity_max: Optional[float] = typer.Option(
         None, "--intensity-max", help="MCAP/bag: sensor intensity that maps to 1.0 (default per sensor)."
     ),
+    salvage: bool = typer.Option(
+        False,
+        "--salvage",
+        help="MCAP: ingest the complete messages of a cut-off or corrupt file (kept and lost go to the store's notes) instead of refusing it.",
+    ),
     no_lidar: bool = typer.Option(False, "--no-lidar", help="Ingest poses and labels only, skip the LiDAR BEV."),
     workers: int = typer.Option(1, "--workers", help="Recordings ingested in parallel (processes)."),
     crs: Optional[str] = typer.Option(
@@ -86,6 +91,7 @@ def ingest_command(
             imu_topic=imu_topic,
             frame=frame,
             intensity_max=intensity_max,
+            salvage=salvage,
         ),
     )
     with make_progress() as bars:

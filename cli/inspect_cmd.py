@@ -16,7 +16,7 @@ from topotraj.toolkit.errors import StoreError
 from topotraj.toolkit.shards.layout import PARTIAL_SUFFIX
 from topotraj.toolkit.shards.store import ShardStore, describe_partial, find_stores
 from topotraj.toolkit.shards.verify import has_checksums, verify_store
-from topotraj.toolkit.sources import open_recording
+from topotraj.toolkit.sources import SourceOptions, open_recording
 
 from ._common import console, fail, user_errors
 
@@ -111,7 +111,8 @@ def inspect_map(path: Path) -> bool:
 
 
 def inspect_recording(path: Path) -> bool:
-    rec = open_recording(path)
+    """Print what a recording holds; False (exit 1) where part of it is lost (a cut-off or corrupt MCAP)."""
+    rec = open_recording(path, SourceOptions(salvage=True))  # shown as far as it is readable
     if rec.info.kind.startswith(("mcap", "rosbag")):
         return inspect_ros(path)
     track = rec.pose_track()
@@ -144,6 +145,9 @@ def _ros_notes(info: dict) -> list[str]:
     """One line each for how the recording was read and what ingest chose (from the summary's notes)."""
     notes = info.get("notes", {})
     lines = [f"index: {notes['index']}"] if notes.get("index") else []
+    if notes.get("damage"):
+        lost = " — ingest refuses it; --salvage ingests the complete messages" if notes.get("salvaged") else ""
+        lines.append(f"damaged: {notes['damage']}{lost}")
     lines += [f"{role}: {text}" for role, text in notes.get("topic_choices", {}).items()]
     lines += [f"{key}: {notes[key]}" for key in ("counts", "clocks") if notes.get(key)]
     return lines
@@ -152,7 +156,7 @@ def _ros_notes(info: dict) -> list[str]:
 def inspect_ros(path: Path) -> bool:
     from topotraj.toolkit.sources.ros.summary import summarize_recording
 
-    info = summarize_recording(path)
+    info = summarize_recording(path, salvage=True)
     t = Table(title=escape(_ros_title(info, path.name)))
     for col in ("topic", "type", "count", "span (s)", "ingest uses as"):
         t.add_column(col)
@@ -167,11 +171,11 @@ def inspect_ros(path: Path) -> bool:
         )
     console.print(t)
     for line in _ros_notes(info):
-        console.print(escape(line))
+        console.print(escape(line), soft_wrap=True)  # one line each, however long
     for key in ("scan", "pose"):
         if info.get(key):
             console.print(f"[bold]{key}:[/] " + escape(json.dumps(info[key], default=str)))
-    return True
+    return not info["notes"].get("salvaged")
 
 
 def write_preview(store_path: Path, out: Path, count: int) -> Path:

@@ -442,21 +442,20 @@ def test_ros2_mcap_round_trip_with_mcap_reader_and_recording(tf_mcap):
     assert rec.info.notes["intensity"]["sensor"] == "spinning" and rec.info.notes["intensity"]["max"] == 255.0
 
 
-def test_truncated_mcap_keeps_every_complete_message(tf_mcap, tmp_path):
+def test_truncated_mcap_is_refused_or_salvaged_keeping_every_complete_message(tf_mcap, tmp_path):
     data = tf_mcap.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * 0.4)])
-    with pytest.warns(UserWarning, match="ends inside a record"):
-        rec = RosRecording(cut, sensor_height_m=1.8)
-    n = len(rec.scan_times_ns())
-    assert 0 < n < 5
-    assert "rest of the recording is lost" in rec.info.notes["truncated"]
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("error")  # no raw warning reaches the user
+        with pytest.raises(SourceError, match=r"cut\.mcap: the data section is cut off.*mcap recover.*--salvage"):
+            RosRecording(cut, sensor_height_m=1.8)
+        rec = RosRecording(cut, sensor_height_m=1.8, salvage=True)
+        n = len(rec.scan_times_ns())
+        assert 0 < n < 5
+        assert "lost" in rec.info.notes["salvaged"] and f"/lidar/points {n}" in rec.info.notes["salvaged"]
         want, _ = expected_tf_points(0)
         np.testing.assert_allclose(next(rec.read_scans([0])).points[:, :3], want, atol=1e-5)
-        with pytest.raises(SourceError, match=r"cut\.mcap: the file ends inside a record.*mcap recover"):
-            RosRecording(cut, allow_truncated=False)
     stub = tmp_path / "stub.mcap"
     stub.write_bytes(data[:12])
     with pytest.raises(SourceError, match=r"stub\.mcap: the MCAP header cannot be read"):

@@ -24,6 +24,8 @@ class SourceOptions:
         lidar_topic, pose_topic, imu_topic: MCAP / bags: topics to use instead of the ones found by type.
         frame: MCAP / bags: the vehicle frame (a tf child frame, e.g. "base_link").
         intensity_max: MCAP / bags: the sensor intensity that maps to 1.0 (None = per sensor).
+        salvage: MCAP: ingest the complete messages of a file whose data section is cut off or corrupt
+            (what was kept and lost goes to the notes) instead of refusing it.
     """
 
     use_calib: bool = True
@@ -34,6 +36,7 @@ class SourceOptions:
     imu_topic: str | None = None
     frame: str | None = None
     intensity_max: float | None = None
+    salvage: bool = False
 
     @classmethod
     def coerce(cls, value: SourceOptions | dict | None) -> SourceOptions:

@@ -5,7 +5,8 @@ Two implementations:
   compression), ROS2 bag folders (sqlite3 or mcap storage) and ROS2-profile ``.mcap`` files;
 - :class:`McapBackend` — the ``mcap`` reader with the mcap-ros1-support / mcap-ros2-support decoders, for
   ROS1-profile MCAP (which AnyReader does not read) and for MCAP files AnyReader refuses (no summary
-  section, truncated): those are read by streaming through the file, keeping every complete message.
+  section, or a damaged one): those are read by streaming through the data section (:mod:`.damage` says
+  what a damaged file loses and when it is refused).
 
 Both yield messages as :class:`RawMessage` (bytes, not decoded) in log-time order where the file has an
 index, so callers can skip what they do not need without paying for deserialisation.
@@ -19,13 +20,15 @@ LiDAR, only as far as its header, and hands back where each scan is so that
 from __future__ import annotations
 
 import struct
-import warnings
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
+from mcap.exceptions import McapError
+
 from ...errors import SourceError
+from .damage import DataSection, data_damage, read_footer, refusal, rosbag1_damage, salvage_note, summary_damage
 from .lib_errors import CHUNK_ERRORS, MCAP_ERRORS, SUMMARY_ERRORS, rosbags_errors
 from .mcap_chunks import ChunkMessage, Location, McapChunks
 
@@ -412,13 +415,19 @@ class RosbagsBackend(Backend):
 
 
 class McapBackend(Backend):
-    """The ``mcap`` reader with ROS1 and ROS2 decoders; streams through files without a usable index."""
+    """The ``mcap`` reader with ROS1 and ROS2 decoders; streams through files without a usable index.
 
-    def __init__(self, path: Path, *, allow_truncated: bool = True, catalog: McapCatalog | None = None):
+    A file whose summary section or footer is damaged but whose data section is complete is read by
+    streaming and noted (``notes["damage"]``); one whose data section is cut off or corrupt is refused
+    (:class:`SourceError`) unless ``salvage``, which keeps its complete messages (``notes["salvaged"]``).
+    See :mod:`.damage`.
+    """
+
+    def __init__(self, path: Path, *, salvage: bool = False, catalog: McapCatalog | None = None):
         from mcap.reader import SeekingReader
 
         super().__init__(path=path, files=[path])
-        self.allow_truncated = allow_truncated
+        self.salvage = salvage
         self._f = path.open("rb")
         try:
             self._reader = SeekingReader(self._f)
@@ -434,12 +443,12 @@ class McapBackend(Backend):
         try:
             self._summary = self._reader.get_summary()
             self._summary_error = None
-        except MCAP_ERRORS as e:  # a truncated file has no readable footer
+        except MCAP_ERRORS as e:  # a cut-off, zeroed or overwritten summary section or footer
             self._summary = None
-            self._summary_error = reason(e)
+            self._summary_error = type(e).__name__
         gaps = summary_gaps(self._summary)
         if self._summary_error is not None:
-            gaps = [f"no readable summary section ({self._summary_error})"]
+            gaps = ["no readable summary section"]
         summary = self._summary if all(g == NO_STATISTICS for g in gaps) else None  # lists every channel
         self._chunks: McapChunks | None = None
         if summary is not None and summary.statistics is not None:
@@ -451,7 +460,11 @@ class McapBackend(Backend):
                 sc = summary.schemas.get(ch.schema_id)
                 self._add_topic(ch.topic, sc.name if sc else "", counts.get(ch.id, 0))
         else:
-            self.catalog = catalog or self._scan(gaps)
+            try:
+                self.catalog = catalog or self._scan(gaps)
+            except SourceError:
+                self._f.close()
+                raise
             for topic, (msgtype, count) in self.catalog.topics.items():
                 self._add_topic(topic, msgtype, count)
             self.start_ns, self.end_ns = self.catalog.start_ns, self.catalog.end_ns
@@ -479,54 +492,80 @@ class McapBackend(Backend):
         total = count + (old.count if old else 0)
         self.topics[topic] = TopicInfo(topic, normalize_msgtype(msgtype), int(total))
 
-    def _stream(self) -> Iterator[tuple[Any, Any, Any]]:
-        """(schema, channel, message) in file order, stopping cleanly where a truncated file ends."""
-        from mcap.reader import NonSeekingReader
+    def _stream(self, end: list[DataSection] | None = None) -> Iterator[tuple[Any, Any, Any]]:
+        """(schema, channel, message) of the data section in file order, up to its Data End record or to
+        where a cut-off or corrupt data section stops being readable; ``end`` gets how it ended.
+
+        Every complete message before the damage is yielded; chunk and data-section CRCs are checked.
+        """
+        from mcap.records import Channel, DataEnd, Footer, Message, Schema
+        from mcap.stream_reader import StreamReader
 
         self._f.seek(0)
-        reader = NonSeekingReader(self._f)
-        it = reader.iter_messages(log_time_order=False)
-        n = 0
+        records = StreamReader(self._f, validate_crcs=True).records
+        size = self.path.stat().st_size
+        schemas: dict[int, Any] = {}
+        channels: dict[int, Any] = {}
+        n = good = 0
         while True:
             try:
-                item = next(it)
-            except StopIteration:
-                return
+                record = next(records)
+                if isinstance(record, Message) and record.channel_id not in channels:
+                    raise McapError(f"a message of channel {record.channel_id}, which no channel record announces")
+            except StopIteration:  # a footer without a Data End record before it: the data section ended there
+                section = DataSection(True, n, good, size)
+                break
             except MCAP_ERRORS as e:
-                # Whatever is cut short or corrupt, everything before it was complete and is kept.
-                note = (
-                    f"the file ends inside a record after {n} complete messages "
-                    f"({type(e).__name__}: {str(e) or 'end of file'}); the rest of the recording is lost"
-                )
-                if not self.allow_truncated:
-                    raise SourceError(f"{self.path}: {note}; repair it with `mcap recover`, or allow truncated files") from e
-                if self.notes.get("truncated") != note:
-                    self.notes["truncated"] = note
-                    warnings.warn(f"{self.path}: {note}", stacklevel=3)
-                return
-            n += 1
-            yield item
+                cut = self._f.tell() >= size  # the reader ran into the end of the file
+                section = DataSection(False, n, good, size, cut, reason(e))
+                break
+            if isinstance(record, (DataEnd, Footer)):
+                section = DataSection(True, n, self._f.tell(), size)
+                break
+            good = self._f.tell()  # the end of the last record read whole (of its chunk, for a chunk's records)
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message):
+                n += 1
+                channel = channels[record.channel_id]
+                yield schemas.get(channel.schema_id) if channel.schema_id else None, channel, record
+        if end is not None:
+            end.append(section)
 
     def _scan(self, gaps: list[str]) -> McapCatalog:
-        """One pass over a file without a usable summary (``gaps``: why): topics, types, counts, time span."""
+        """One pass over a file without a usable summary (``gaps``: why): topics, types, counts, time span,
+        and what is damaged (SourceError for an incomplete data section unless :attr:`salvage`)."""
         topics: dict[str, list] = {}
         t0 = t1 = None
-        for schema, channel, message in self._stream():
+        ended: list[DataSection] = []
+        for schema, channel, message in self._stream(ended):
             entry = topics.setdefault(channel.topic, [schema.name if schema else "", 0])
             entry[1] += 1
             t0 = message.log_time if t0 is None else min(t0, message.log_time)
             t1 = message.log_time if t1 is None else max(t1, message.log_time)
+        section = ended[0]
         notes = dict(self.notes)
+        if not section.complete:
+            if not self.salvage:
+                raise SourceError(refusal(self.path, section))
+            notes["damage"] = data_damage(section)
+            notes["salvaged"] = salvage_note(section, {t: v[1] for t, v in topics.items()})
+        elif self._summary_error is not None:
+            notes["damage"] = summary_damage(section, read_footer(self.path), self._summary_error)
         if gaps == [NO_STATISTICS]:
             notes["index"] = "no statistics record: topics counted by a scan"
-        elif self._summary is None and self._summary_error is None:
+        elif self._summary_error is not None or not section.complete:
+            notes["index"] = "no readable summary section; read by streaming"
+        elif self._summary is None:
             notes["index"] = "no summary section (unindexed MCAP); read by streaming"
         else:
             notes["index"] = f"the summary section is incomplete ({'; '.join(gaps)}); read by streaming"
         return McapCatalog({k: (v[0], v[1]) for k, v in topics.items()}, t0, t1, notes)
 
     def reopen(self) -> McapBackend:
-        return McapBackend(self.path, allow_truncated=self.allow_truncated, catalog=self.catalog)
+        return McapBackend(self.path, salvage=self.salvage, catalog=self.catalog)
 
     def _mcap_chunks(self) -> McapChunks | None:
         if self._chunks is None and self._indexed_summary is not None:
@@ -569,7 +608,7 @@ class McapBackend(Backend):
                 schema, channel, message = next(it)
             except StopIteration:
                 return
-            except MCAP_ERRORS as e:  # (a SourceError of a truncated stream passes through)
+            except MCAP_ERRORS as e:
                 raise _corrupt(self.path, named, n, e, others) from e
             n += 1
             yield RawMessage(channel.topic, int(message.log_time), message.data, (schema, channel))
@@ -625,8 +664,12 @@ class McapCatalog:
     notes: dict
 
 
-def open_backend(path: Path, *, allow_truncated: bool = True) -> Backend:
-    """The backend that reads ``path``: rosbags where it can, the mcap reader otherwise."""
+def open_backend(path: Path, *, salvage: bool = False) -> Backend:
+    """The backend that reads ``path``: rosbags where it can, the mcap reader otherwise.
+
+    ``salvage``: read an MCAP whose data section is cut off or corrupt up to the damage (noted) instead of
+    refusing it.
+    """
     if not path.exists():
         raise SourceError(f"{path} does not exist; pass an .mcap file, a ROS1 .bag or a ROS2 bag folder")
     fmt = sniff_format(path)
@@ -650,7 +693,7 @@ def open_backend(path: Path, *, allow_truncated: bool = True) -> Backend:
                 return RosbagsBackend(path, fmt)
             except rosbags_errors().read:  # an unreadable index, an odd schema: stream it
                 pass
-        return McapBackend(path, allow_truncated=allow_truncated)
+        return McapBackend(path, salvage=salvage)
     try:
         return RosbagsBackend(path, fmt)
     except rosbags_errors().read as e:
@@ -661,12 +704,13 @@ def open_error(path: Path, fmt: str, err: BaseException) -> SourceError:
     """One line on why rosbags cannot open a bag: an unsupported serialisation format is not corruption."""
     what = "ROS1 bag" if fmt == "rosbag1" else "ROS2 bag"
     text = reason(err)
+    damage = rosbag1_damage(path, "index looks damaged" in text) if fmt == "rosbag1" else None
+    if damage is not None:
+        return SourceError(damage)
     if "serialization format" in text.lower():
         return SourceError(
             f"{path}: its messages use a serialisation format that topotraj cannot read ({text}); only ROS "
             "cdr and ros1 messages are read — record or convert the bag with the default cdr format"
         )
-    return SourceError(
-        f"{path} cannot be opened as a {what} ({text}); the file is corrupt or incomplete — re-export it, or for "
-        "a ROS1 bag try `rosbag reindex`"
-    )
+    fix = "re-export it, or try `rosbag reindex`" if fmt == "rosbag1" else "re-export it"
+    return SourceError(f"{path} cannot be opened as a {what} ({text}); the file is corrupt or incomplete — {fix}")

@@ -142,7 +142,10 @@ class RosRecording:
             :func:`~.pointcloud2.guess_intensity`).
         drop_zero_points: drop points at exactly (0, 0, 0), the "no return" marker of Ouster and others.
         crs: UTM CRS for a NavSatFix track (default: the zone of the data).
-        allow_truncated: read a truncated MCAP up to where it ends (noted) instead of failing.
+        salvage: read an MCAP whose data section is cut off or corrupt up to the damage, keeping every
+            complete message (noted in ``info.notes["salvaged"]``), instead of refusing it
+            (``topotraj ingest --salvage``). A damaged summary section or footer loses no message and is
+            read either way (``info.notes["damage"]``).
         use_calib: apply the /tf_static LiDAR extrinsics (default); False uses the KITTI Velodyne mounting
             for every cloud, as the reference code does (``topotraj ingest --no-calib``).
     """
@@ -160,7 +163,7 @@ class RosRecording:
         intensity_max: float | None = None,
         drop_zero_points: bool = True,
         crs: str | None = None,
-        allow_truncated: bool = True,
+        salvage: bool = False,
         use_calib: bool = True,
     ) -> None:
         self.path = Path(path)
@@ -171,7 +174,7 @@ class RosRecording:
         self.drop_zero_points = drop_zero_points
         self.crs = crs
         self.use_calib = use_calib
-        backend = open_backend(self.path, allow_truncated=allow_truncated)
+        backend = open_backend(self.path, salvage=salvage)
         self._backend = backend  # kept only as the template for reopen(); holds no open file
         try:
             self.topics: dict[str, TopicInfo] = dict(backend.topics)

@@ -1,0 +1,227 @@
+"""Defects of real-world recordings, each written with the real writers (mcap, mcap-ros2-support, rosbags)
+and then damaged or bent the way field recordings are: MCAP files cut off at any byte or with a zeroed
+summary, ROS1 bags cut off, sqlite3 bags whose metadata.yaml counts are not the rows, Odometry of a sensor
+or wheel frame, intensity scales."""
+
+from __future__ import annotations
+
+import json
+import struct
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import shared_path
+from mcap.reader import make_reader
+from test_ros_sources import TS1, TS2, kitti2bag_messages, navsat, write_mcap_ros2, write_ros1_bag, xyzi_cloud
+from typer.testing import CliRunner
+
+from topotraj.cli._common import console
+from topotraj.cli.app import app
+from topotraj.cli.inspect_cmd import inspect_recording
+from topotraj.toolkit.errors import SourceError
+from topotraj.toolkit.sources import SourceOptions, open_recording
+from topotraj.toolkit.sources.ros import RosRecording
+
+T0 = 1_700_000_000_000_000_000
+DT = 100_000_000
+N = 40
+FOOTER = 1 + 8 + 8 + 8 + 4 + 8  # footer record and the closing magic
+
+
+def drive_messages(n: int = N) -> list[tuple[str, int, object]]:
+    """(topic, log time, message): n NavSatFix fixes 1.1 m apart heading north at 10 Hz, a 50-point cloud each."""
+    rng = np.random.default_rng(1)
+    out: list[tuple[str, int, object]] = []
+    for k in range(n):
+        t = T0 + k * DT
+        out.append(("/gps/fix", t, navsat(TS2, t, "gps", 48.0 + k * 1e-5, 11.0)))
+        out.append(("/lidar/points", t + 1, xyzi_cloud(TS2, t + 1, "lidar", rng.uniform(-20, 20, (50, 4)))))
+    return out
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory) -> Path:
+    """An indexed ROS 2 MCAP with a few messages per chunk."""
+    return write_mcap_ros2(tmp_path_factory.mktemp("defects") / "drive.mcap", drive_messages(), chunk_size=4000)
+
+
+def layout(path: Path) -> dict[str, int]:
+    """Byte offsets of a complete MCAP: where the summary section and the footer start, the third chunk (the last of fewer)."""
+    data = path.read_bytes()
+    (summary_start,) = struct.unpack_from("<Q", data, len(data) - FOOTER + 9)
+    with path.open("rb") as f:
+        chunks = sorted(c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes)
+    return {"summary": summary_start, "footer": len(data) - FOOTER, "size": len(data), "chunk2": chunks[min(2, len(chunks) - 1)]}
+
+
+def damaged(src: Path, out: Path, how: str) -> Path:
+    """``src`` cut off or zeroed as ``how`` says, written to ``out``."""
+    data = bytearray(src.read_bytes())
+    at = layout(src)
+    if how == "cut inside a chunk":
+        data = data[: at["chunk2"] + 40]
+    elif how == "cut between chunks":
+        data = data[: at["chunk2"]]
+    elif how == "cut after the data section":
+        data = data[: at["summary"]]
+    elif how == "cut inside the summary":
+        data = data[: (at["summary"] + at["footer"]) // 2]
+    elif how == "cut inside the footer":
+        data = data[: at["footer"] + 12]
+    elif how == "end magic cut off":
+        data = data[: at["size"] - 3]
+    elif how == "summary zeroed":
+        data[at["summary"] : at["footer"]] = bytes(at["footer"] - at["summary"])
+    elif how == "summary and footer zeroed":
+        data[at["summary"] :] = bytes(at["size"] - at["summary"])
+    else:
+        raise ValueError(how)
+    out.write_bytes(bytes(data))
+    return out
+
+
+DATA_LOST = ["cut inside a chunk", "cut between chunks"]
+NOTHING_LOST = [
+    "cut after the data section",
+    "cut inside the summary",
+    "cut inside the footer",
+    "end magic cut off",
+    "summary zeroed",
+    "summary and footer zeroed",
+]
+
+
+@pytest.fixture(autouse=True)
+def no_raw_warnings():
+    """Every test here fails on any warning: damage is reported in notes and errors, never as a warning."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        yield
+
+
+# -- 1. MCAP files cut off or with a zeroed summary ---------------------------------------------------
+@pytest.mark.parametrize("how", DATA_LOST)
+def test_mcap_cut_inside_the_data_section_is_refused_in_one_line(drive, tmp_path, how):
+    path = damaged(drive, tmp_path / "cut.mcap", how)
+    with pytest.raises(SourceError) as e:
+        open_recording(path)
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"{path}: the data section is cut off")
+    assert "complete messages" in msg and "--salvage" in msg and "rest of the recording is lost" in msg
+
+
+@pytest.mark.parametrize("how", DATA_LOST)
+def test_salvage_keeps_the_complete_messages_and_notes_what_was_lost(drive, tmp_path, how):
+    path = damaged(drive, tmp_path / "cut.mcap", how)
+    rec = open_recording(path, SourceOptions(salvage=True))
+    kept = rec.topics["/gps/fix"].count + rec.topics["/lidar/points"].count
+    assert 0 < kept < 2 * N
+    assert len(rec.pose_track()) == rec.topics["/gps/fix"].count and len(rec.scan_times_ns()) == rec.topics["/lidar/points"].count
+    notes = rec.info.notes
+    assert notes["damage"].startswith("the data section is cut off") and f"after {kept} complete messages" in notes["damage"]
+    assert f"kept the {kept} complete messages" in notes["salvaged"] and "is lost" in notes["salvaged"]
+    if how == "cut between chunks":  # the first two chunks are whole
+        with drive.open("rb") as f:
+            first = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)[:2]
+            n_first = sum(1 for _ in make_reader(f).iter_messages(ending_before=first[1].message_end_time + 1))
+        assert kept == n_first
+
+
+@pytest.mark.parametrize("how", NOTHING_LOST)
+def test_mcap_with_a_damaged_summary_loses_nothing_and_says_so(drive, tmp_path, how):
+    path = damaged(drive, tmp_path / "d.mcap", how)
+    rec = open_recording(path)  # accepted: every message of the data section is there
+    assert {t: i.count for t, i in rec.topics.items()} == {"/gps/fix": N, "/lidar/points": N}
+    assert len(rec.pose_track()) == N and len(rec.scan_times_ns()) == N
+    damage = rec.info.notes["damage"]
+    assert damage.startswith("summary section unreadable") and f"all {2 * N} messages of the data section were read" in damage
+    assert "no message is lost" in damage and "salvaged" not in rec.info.notes
+    if how == "summary zeroed":
+        assert "the footer is intact but the summary section" in damage
+    np.testing.assert_array_equal(next(rec.read_scans([N - 1])).points, next(open_recording(drive).read_scans([N - 1])).points)
+
+
+def test_mcap_corrupt_inside_the_data_section_names_the_byte(drive, tmp_path):
+    data = bytearray(damaged(drive, tmp_path / "z.mcap", "summary zeroed").read_bytes())
+    at = layout(drive)
+    data[at["chunk2"] + 60 : at["chunk2"] + 90] = b"\xff" * 30  # garbage inside the third chunk's data
+    path = tmp_path / "garbled.mcap"
+    path.write_bytes(bytes(data))
+    with pytest.raises(SourceError, match=rf"garbled\.mcap: the data section is corrupt at byte {at['chunk2']} of"):
+        open_recording(path)
+    rec = open_recording(path, SourceOptions(salvage=True))
+    assert rec.info.notes["damage"].startswith(f"the data section is corrupt at byte {at['chunk2']}")
+
+
+def test_ingest_refuses_a_cut_off_mcap_and_salvage_ingests_it_with_notes(drive, tmp_path):
+    path = damaged(drive, tmp_path / "cut.mcap", "cut inside a chunk")
+    runner = CliRunner()
+    refused = runner.invoke(app, ["ingest", str(path), "-o", str(tmp_path / "s"), "--no-lidar"])
+    assert refused.exit_code == 1 and "Traceback" not in refused.output and "Warning" not in refused.output
+    assert "the data section is cut off" in refused.output and "--salvage" in refused.output
+    assert not (tmp_path / "s" / "cut.zarr").exists()
+    ok = runner.invoke(app, ["ingest", str(path), "-o", str(tmp_path / "s"), "--no-lidar", "--salvage"])
+    assert ok.exit_code == 0, ok.output
+    attrs = json.loads((tmp_path / "s" / "cut.zarr" / "zarr.json").read_text())["attributes"]
+    assert attrs["source"]["options"]["salvage"] is True
+    assert attrs["source"]["notes"]["salvaged"].startswith("salvaged: kept the")
+    assert attrs["source"]["notes"]["damage"].startswith("the data section is cut off")
+
+
+def test_inspect_says_what_is_damaged_in_one_line(drive, tmp_path):
+    for how, lost in (("cut inside a chunk", True), ("summary zeroed", False)):
+        path = damaged(drive, tmp_path / f"{how.split()[0]}.mcap", how)
+        with console.capture() as cap:
+            ok = inspect_recording(path)
+        lines = [line for line in cap.get().splitlines() if line.startswith("damaged:")]
+        assert len(lines) == 1 and ok is not lost
+        assert ("ingest refuses it; --salvage" in lines[0]) is lost
+
+
+def test_source_options_carry_salvage_and_read_old_dicts():
+    o = SourceOptions(salvage=True)
+    assert o.to_dict()["salvage"] is True and SourceOptions.coerce(o.to_dict()) == o
+    old = {k: v for k, v in SourceOptions().to_dict().items() if k != "salvage"}  # stored before --salvage existed
+    assert SourceOptions.coerce(old).salvage is False
+
+
+@pytest.mark.parametrize(
+    "parts",
+    [
+        ("mcap_ros2_kitti2mcap_drive0002_f0-2", "kitti_2011_09_26_drive_0002_f0-2.mcap"),
+        ("mcap_ros1_ouster_os1", "test.mcap"),
+    ],
+    ids=["kitti2mcap-ros2", "ouster-ros1"],
+)
+def test_real_mcap_with_its_summary_zeroed_or_cut_off(tmp_path, parts):
+    real = shared_path("realdata", *parts)
+    full = open_recording(real)
+    zeroed = open_recording(damaged(real, tmp_path / "zeroed.mcap", "summary zeroed"))
+    assert {t: i.count for t, i in zeroed.topics.items()} == {t: i.count for t, i in full.topics.items()}
+    assert "no message is lost" in zeroed.info.notes["damage"]
+    np.testing.assert_array_equal(next(zeroed.read_scans([1])).points, next(full.read_scans([1])).points)
+    cut = damaged(real, tmp_path / "cut.mcap", "cut inside the summary")
+    assert open_recording(cut).topics.keys() == full.topics.keys()
+    data = real.read_bytes()
+    short = tmp_path / "short.mcap"
+    short.write_bytes(data[: len(data) // 2])
+    with pytest.raises(SourceError, match="the data section is cut off"):
+        open_recording(short)
+    assert open_recording(short, SourceOptions(salvage=True)).info.notes["salvaged"].startswith("salvaged: kept")
+
+
+# -- 1b. ROS1 bags cut off ----------------------------------------------------------------------------
+@pytest.mark.parametrize("frac", [0.3, 0.8, 0.97])
+def test_cut_off_ros1_bag_is_refused_with_what_to_do(tmp_path, frac):
+    full = write_ros1_bag(tmp_path / "full.bag", kitti2bag_messages(TS1), "lz4", chunk_bytes=5000)
+    data = full.read_bytes()
+    path = tmp_path / "cut.bag"
+    path.write_bytes(data[: int(len(data) * frac)])
+    for salvage in (False, True):
+        with pytest.raises(SourceError) as e:
+            RosRecording(path, salvage=salvage)
+        msg = str(e.value)
+        assert "\n" not in msg and msg.startswith(f"{path}: ")
+        assert ("it is cut off" in msg or "its index" in msg) and "rosbag reindex" in msg
