@@ -6,6 +6,7 @@ or wheel frame, intensity scales."""
 from __future__ import annotations
 
 import json
+import re
 import struct
 import warnings
 from pathlib import Path
@@ -14,7 +15,16 @@ import numpy as np
 import pytest
 from conftest import shared_path
 from mcap.reader import make_reader
-from test_ros_sources import TS1, TS2, kitti2bag_messages, navsat, write_mcap_ros2, write_ros1_bag, xyzi_cloud
+from test_ros_sources import (
+    TS1,
+    TS2,
+    kitti2bag_messages,
+    navsat,
+    write_mcap_ros2,
+    write_ros1_bag,
+    write_ros2_bag,
+    xyzi_cloud,
+)
 from typer.testing import CliRunner
 
 from topotraj.cli._common import console
@@ -225,3 +235,33 @@ def test_cut_off_ros1_bag_is_refused_with_what_to_do(tmp_path, frac):
         msg = str(e.value)
         assert "\n" not in msg and msg.startswith(f"{path}: ")
         assert ("it is cut off" in msg or "its index" in msg) and "rosbag reindex" in msg
+
+
+# -- 2. ROS 2 bags whose metadata.yaml counts are not what the storage holds ---------------------------
+def set_listed_count(bag: Path, topic: str, n: int) -> None:
+    """Edit metadata.yaml so that it lists ``n`` messages on ``topic`` (the storage keeps its rows)."""
+    meta = bag / "metadata.yaml"
+    pattern = r"(- message_count: )\d+(\s*topic_metadata:\s*name: " + re.escape(topic) + r"\s)"
+    text, k = re.subn(pattern, rf"\g<1>{n}\g<2>", meta.read_text())
+    assert k == 1
+    meta.write_text(text)
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_bag_topics_are_picked_and_counted_by_the_storage_not_metadata_yaml(tmp_path, storage):
+    other = [("/gps/other", T0 + k * DT + 5, navsat(TS2, T0 + k * DT + 5, "gps2", 40.0, 11.0)) for k in range(3)]
+    bag = write_ros2_bag(tmp_path / "bag", drive_messages(10) + other, storage=storage)
+    set_listed_count(bag, "/gps/other", 99)  # the 3-message topic listed as the busiest GNSS
+    set_listed_count(bag, "/lidar/points", 0)  # the LiDAR listed as empty
+    rec = RosRecording(bag)
+    assert {t: i.count for t, i in rec.topics.items()} == {"/gps/fix": 10, "/gps/other": 3, "/lidar/points": 10}
+    assert rec.lidar_topic == "/lidar/points" and rec.has_lidar and len(rec.scan_times_ns()) == 10
+    assert rec.info.notes["topics"]["pose_candidates"][0] == "/gps/fix" and len(rec.pose_track()) == 10
+    note = rec.info.notes["counts"]
+    assert "/gps/other 99 listed, 3 read" in note and "/lidar/points 0 listed, 10 read" in note
+    assert (rec.start_ns, rec.end_ns) == (T0, T0 + 9 * DT + 1)
+
+
+def test_bag_whose_metadata_agrees_has_no_counts_note(tmp_path):
+    rec = RosRecording(write_ros2_bag(tmp_path / "bag", drive_messages(4)))
+    assert "counts" not in rec.info.notes and rec.topics["/gps/fix"].count == 4

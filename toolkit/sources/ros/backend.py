@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 from mcap.exceptions import McapError
 
 from ...errors import SourceError
+from .counts import count_mismatch, storage_counts
 from .damage import DataSection, data_damage, read_footer, refusal, rosbag1_damage, salvage_note, summary_damage
 from .lib_errors import CHUNK_ERRORS, MCAP_ERRORS, SUMMARY_ERRORS, rosbags_errors
 from .mcap_chunks import ChunkMessage, Location, McapChunks
@@ -314,9 +315,26 @@ class RosbagsBackend(Backend):
         if self._reader.message_count:
             self.start_ns = int(self._reader.start_time)
             self.end_ns = int(self._reader.end_time) - 1
+        if fmt in ("rosbag2", "db3"):
+            self._count_storage()
         self.interleaved = self.kind != "rosbag2-sqlite3"
         self._chunks: McapChunks | None | Literal[False] = False  # False: not looked at yet
         self._refs: dict[int, Any] = {}
+
+    def _count_storage(self) -> None:
+        """Counts and time span of a ROS 2 bag from its storage (sqlite3 rows, MCAP statistics) instead of
+        metadata.yaml, which rosbags reports; where they differ, ``notes["counts"]`` says so."""
+        found = storage_counts(self.files if self._fmt == "rosbag2" else [self.path])
+        if found is None:
+            return
+        bad = count_mismatch(self.topics, found.counts)
+        if bad is not None:
+            self.notes["counts"] = (
+                f"metadata.yaml's message counts differ from the bag's storage: {bad}; topics are picked and "
+                "counted by what the storage holds"
+            )
+        self.topics = {t: TopicInfo(t, i.msgtype, found.counts.get(t, 0)) for t, i in self.topics.items()}
+        self.start_ns, self.end_ns = found.start_ns, found.end_ns
 
     def reopen(self) -> RosbagsBackend:
         return RosbagsBackend(self.path, self._fmt)

@@ -15,6 +15,7 @@ import numpy as np
 
 from ...errors import TopotrajError
 from .backend import TopicInfo
+from .counts import count_mismatch
 from .pointcloud2 import POINTFIELD_NAMES, cloud_fields
 from .reader import RosRecording
 
@@ -96,7 +97,7 @@ def summarize_recording(path: str | Path, *, decode_scan: bool = True, **options
         clocks = clock_mismatch((scan["start_ns"], scan["end_ns"]), (pose["start_ns"], pose["end_ns"]))
         if clocks:
             out["notes"]["clocks"] = clocks
-    counts = count_mismatch(rec.topics, {t["topic"]: t["count"] for t in topics})
+    counts = counts_line(rec.topics, {t["topic"]: t["count"] for t in topics})
     if counts:
         out["notes"]["counts"] = counts
     return out
@@ -118,14 +119,11 @@ def clock_mismatch(scans: tuple[int, int], poses: tuple[int, int]) -> str | None
     )
 
 
-def count_mismatch(listed: Mapping[str, TopicInfo], read: Mapping[str, int], limit: int = 5) -> str | None:
+def counts_line(listed: Mapping[str, TopicInfo], read: Mapping[str, int]) -> str | None:
     """One line naming the topics whose listed message count (bag metadata, MCAP statistics) is not the
     number of messages read, or None where all agree."""
-    bad = [f"{t} {i.count} listed, {read.get(t, 0)} read" for t, i in sorted(listed.items()) if i.count != read.get(t, 0)]
-    if not bad:
-        return None
-    more = f" and {len(bad) - limit} more" if len(bad) > limit else ""
-    return "the recording's message counts differ from its messages: " + ", ".join(bad[:limit]) + more + "; counted by a scan"
+    bad = count_mismatch(listed, read)
+    return None if bad is None else f"the recording's message counts differ from its messages: {bad}; counted by a scan"
 
 
 def _first_scan(rec: RosRecording) -> dict:
