@@ -6,6 +6,7 @@ or wheel frame, intensity scales."""
 from __future__ import annotations
 
 import json
+import math
 import re
 import struct
 import warnings
@@ -20,6 +21,9 @@ from test_ros_sources import (
     TS2,
     kitti2bag_messages,
     navsat,
+    odom,
+    quat,
+    tf_msg,
     write_mcap_ros2,
     write_ros1_bag,
     write_ros2_bag,
@@ -265,3 +269,91 @@ def test_bag_topics_are_picked_and_counted_by_the_storage_not_metadata_yaml(tmp_
 def test_bag_whose_metadata_agrees_has_no_counts_note(tmp_path):
     rec = RosRecording(write_ros2_bag(tmp_path / "bag", drive_messages(4)))
     assert "counts" not in rec.info.notes and rec.topics["/gps/fix"].count == 4
+
+
+# -- 3. Odometry of a sensor or wheel frame ----------------------------------------------------------
+IMU_IN_BASE = ((1.0, 0.5, 0.2), (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4)))  # yaw +90°
+VELO_IN_BASE = ((0.3, 0.0, 1.6), (0.0, 0.0, 0.0, 1.0))
+
+
+def odom_messages(ts, child: str, n: int = 6, static: bool = True, others: int = 0) -> list[tuple[str, int, object]]:
+    """base_link drives east at 1 m per step (yaw 0); the Odometry reports the pose of ``child`` (imu_link:
+    mounted at IMU_IN_BASE), /tf_static links base_link to imu_link and velodyne; ``others`` messages of
+    a second child frame are mixed in."""
+    t_base = np.array(IMU_IN_BASE[0])
+    out: list[tuple[str, int, object]] = []
+    if static:
+        edges = [("base_link", "imu_link", *IMU_IN_BASE), ("base_link", "velodyne", *VELO_IN_BASE)]
+        out.append(("/tf_static", T0, tf_msg(ts, T0, edges)))
+    for k in range(n):
+        t = T0 + k * DT
+        base = np.array([float(k), 0.0, 0.0])
+        if child == "imu_link":  # R_odom_base = I, so the IMU sits at base + t_base, turned by +90°
+            xyz, q = base + t_base, IMU_IN_BASE[1]
+        else:
+            xyz, q = base, (0.0, 0.0, 0.0, 1.0)
+        out.append(("/odom", t, odom(ts, t, "odom", child, tuple(xyz), q)))
+        out.append(("/velodyne_points", t + 1, xyzi_cloud(ts, t + 1, "velodyne", np.array([[5.0, 0.0, 0.0, 0.5]]))))
+    for k in range(others):
+        t = T0 + k * DT + 7
+        out.append(("/odom", t, odom(ts, t, "odom", "wheel_left", (99.0, 99.0, 0.0), (0.0, 0.0, 0.0, 1.0))))
+    return out
+
+
+@pytest.mark.parametrize("writer", ["mcap-ros2", "rosbag1"])
+def test_odometry_of_a_sensor_frame_is_moved_to_base_link_by_tf_static(tmp_path, writer):
+    if writer == "mcap-ros2":
+        path = write_mcap_ros2(tmp_path / "odom.mcap", odom_messages(TS2, "imu_link"))
+    else:
+        path = write_ros1_bag(tmp_path / "odom.bag", odom_messages(TS1, "imu_link"))
+    rec = RosRecording(path)
+    track = rec.pose_track()
+    np.testing.assert_allclose(track.xy, [[k, 0.0] for k in range(6)], atol=1e-9)
+    np.testing.assert_allclose(track.yaw_rad, 0.0, atol=1e-9)
+    np.testing.assert_allclose(track.alt_m, 0.0, atol=1e-9)
+    pose = rec.info.notes["pose"]
+    assert pose["vehicle_frame"] == "base_link"
+    assert (
+        pose["odometry_frame"]
+        == "poses of 'base_link': the Odometry child frame 'imu_link' moved by /tf_static imu_link->base_link"
+    )
+    # the scan is in the ego frame of base_link: the point 5 m ahead of the LiDAR is 5.3 m ahead of base_link
+    pts = next(rec.read_scans([0])).points
+    np.testing.assert_allclose(pts[0, :2], [0.0, 5.3], atol=1e-5)
+
+
+def test_odometry_with_zero_quaternions_of_a_sensor_frame_uses_the_direction_of_travel(tmp_path):
+    msgs = odom_messages(TS2, "imu_link")
+    for topic, _, m in msgs:
+        if topic == "/odom":
+            m.pose.pose.orientation = quat(TS2, (0.0, 0.0, 0.0, 0.0))
+    rec = RosRecording(write_mcap_ros2(tmp_path / "z.mcap", msgs))
+    track = rec.pose_track()
+    assert track.heading_source == "track"
+    np.testing.assert_allclose(track.xy, [[k, 0.0] for k in range(6)], atol=1e-9)
+    np.testing.assert_allclose(track.yaw_rad, 0.0, atol=1e-9)
+
+
+def test_odometry_of_a_frame_without_tf_says_which_frame_the_poses_are_of(tmp_path):
+    rec = RosRecording(write_mcap_ros2(tmp_path / "w.mcap", odom_messages(TS2, "wheel_odom", static=False)))
+    rec.pose_track()
+    pose = rec.info.notes["pose"]
+    assert pose["vehicle_frame"] == "wheel_odom"
+    assert "poses of the Odometry child frame 'wheel_odom', not a vehicle body frame" in pose["odometry_frame"]
+    assert "the ego frame is at 'wheel_odom'" in pose["odometry_frame"]
+    asked = RosRecording(tmp_path / "w.mcap", frame="base_link")
+    asked.pose_track()
+    assert asked.info.notes["pose"]["vehicle_frame"] == "base_link"
+    assert (
+        "taken as 'base_link' unmoved: /tf_static has no chain from it to 'base_link'"
+        in asked.info.notes["pose"]["odometry_frame"]
+    )
+
+
+def test_odometry_of_base_link_is_unchanged_and_other_child_frames_are_dropped(tmp_path):
+    rec = RosRecording(write_mcap_ros2(tmp_path / "b.mcap", odom_messages(TS2, "base_link", others=3)))
+    track = rec.pose_track()
+    np.testing.assert_allclose(track.xy, [[k, 0.0] for k in range(6)], atol=1e-9)
+    pose = rec.info.notes["pose"]
+    assert pose["vehicle_frame"] == "base_link" and "odometry_frame" not in pose
+    assert pose["other_child_frames_dropped"] == "3 messages of child frame wheel_left (not 'base_link')"

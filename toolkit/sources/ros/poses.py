@@ -223,9 +223,10 @@ class OdomRows:
     t_ns: np.ndarray  # (N,) int64 header stamps, 0 = unset
     log_ns: np.ndarray  # (N,) int64 log times
     parent: str | None  # the first non-empty header.frame_id (the odometry's world frame)
-    child: str | None  # the first non-empty child_frame_id (the body)
+    child: str | None  # the first non-empty child_frame_id (the body the poses are of)
     position: np.ndarray  # (N, 3) float64 metres in ``parent``
     quat: np.ndarray  # (N, 4) float64 orientation x, y, z, w
+    children: tuple[str, ...] = ()  # (N,) child_frame_id of each message ("" = unset)
 
     @classmethod
     def from_rows(cls, rows: list[tuple]) -> OdomRows:
@@ -237,6 +238,7 @@ class OdomRows:
             first_frame([r[3] for r in rows]),
             a[:, :3],
             a[:, 3:],
+            tuple(r[3] for r in rows),
         )
 
 
@@ -383,12 +385,73 @@ def tf_track(graph: TfGraph, topic: str, source: str, frame: str | None = None) 
 
 
 # -- Odometry -------------------------------------------------------------------------------------
-def odometry_track(rows: OdomRows, topic: str, source: str, frame: str | None = None) -> tuple[PoseTrack, str | None]:
-    """The Odometry poses in their parent frame, heading from the orientation (or the track where the
-    quaternions are zero); (track, vehicle frame: ``frame`` or the child frame)."""
+@dataclass(frozen=True)
+class OdomBody:
+    """The frame Odometry poses are turned into: the vehicle frame and how it is reached from the child frame."""
+
+    frame: str | None  # the vehicle frame the track describes (None: the child frame is unknown)
+    t_child_body: np.ndarray | None  # 4 × 4 T_child_vehicle from /tf_static; None where the poses stay as they are
+    note: str | None  # which frame the poses are of and why (None for a child frame that is the body)
+
+
+def odometry_body(child: str | None, frame: str | None, frames: set[str], static: StaticLookup | None) -> OdomBody:
+    """The vehicle frame for Odometry poses of ``child`` (their child_frame_id), by the rule of :func:`tf_track`.
+
+    ``frame`` (the one asked for) where given, else ``child`` where it is a REP-105 body frame
+    (:data:`BODY_FRAMES`), else the first body frame of ``frames`` that /tf_static (``static``; None when
+    calibration is off) links to ``child``. A chain from ``child`` moves the poses to it (a sensor or
+    wheel frame's lever arm and mounting rotation); without one the poses stay of ``child``, said in ``note``.
+    """
+    if not child:
+        return OdomBody(frame, None, f"the Odometry has no child_frame_id; its poses are taken as of {frame or 'the vehicle'}")
+    if frame == child or (frame is None and child in BODY_FRAMES):
+        return OdomBody(child, None, None)
+    wanted = [frame] if frame else [f for f in BODY_FRAMES if f in frames]
+    for body in wanted:
+        t = static(child, body) if static is not None else None
+        if t is not None:
+            return OdomBody(body, t, f"poses of '{body}': the Odometry child frame '{child}' moved by /tf_static {child}->{body}")
+    if static is None:
+        why = "no /tf_static used (calibration off)"
+    elif wanted:
+        why = f"/tf_static has no chain from it to {' or '.join(repr(f) for f in wanted)}"
+    else:
+        why = f"/tf_static has no vehicle body frame ({' or '.join(BODY_FRAMES)})"
+    if frame:
+        return OdomBody(frame, None, f"poses of the Odometry child frame '{child}', taken as '{frame}' unmoved: {why}")
+    return OdomBody(
+        child,
+        None,
+        f"poses of the Odometry child frame '{child}', not a vehicle body frame: {why}; the ego frame is at '{child}'",
+    )
+
+
+def _yaw_rotations(yaw: np.ndarray) -> np.ndarray:
+    """(N,) yaw in rad → (N, 3, 3) rotations about z."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    r = np.zeros((len(yaw), 3, 3))
+    r[:, 0, 0], r[:, 0, 1], r[:, 1, 0], r[:, 1, 1], r[:, 2, 2] = c, -s, s, c, 1.0
+    return r
+
+
+def odometry_track(
+    rows: OdomRows,
+    topic: str,
+    source: str,
+    frame: str | None = None,
+    static: StaticLookup | None = None,
+    frames: set[str] | frozenset[str] = frozenset(),
+) -> tuple[PoseTrack, str | None]:
+    """The Odometry poses in their parent frame, of the vehicle frame :func:`odometry_body` picks; heading
+    from the orientation (or the direction of travel where the quaternions are zero); (track, vehicle frame).
+
+    Messages of another child_frame_id than the first one are dropped (noted); ``static`` is the
+    /tf_static lookup (None: calibration off), ``frames`` the frames /tf_static knows.
+    """
     if not len(rows.t_ns):
         raise NoPose("no messages")
     parent = rows.parent
+    child = rows.child
     ok = np.isfinite(rows.position).all(axis=1)
     meta: dict[str, Any] = {
         "topic": topic,
@@ -399,22 +462,39 @@ def odometry_track(rows: OdomRows, topic: str, source: str, frame: str | None = 
     }
     if not ok.all():
         meta["nonfinite_dropped"] = int((~ok).sum())
+    if rows.children:
+        ids = np.array(rows.children, dtype=object)
+        other = (ids != child) & (ids != "")
+        if other.any():
+            names = ", ".join(sorted({str(c) for c in ids[other]}))
+            meta["other_child_frames_dropped"] = f"{int(other.sum())} messages of child frame {names} (not '{child}')"
+            ok &= ~other
     if not ok.any():
         raise NoPose("no finite positions")
     t_ns, idx = clean_stamps(rows.t_ns, rows.log_ns, ok, meta)
     pos, q = rows.position[idx], rows.quat[idx]
-    xy = pos[:, :2]
+    body = odometry_body(child, frame, set(frames), static)
     qn = np.linalg.norm(q, axis=1)
     if np.all(np.isfinite(qn) & (qn > 0.5)):
-        yaw, heading = np.arctan2(quat_to_matrix(q)[:, 1, 0], quat_to_matrix(q)[:, 0, 0]), "ins"
+        rot, heading = quat_to_matrix(q), "ins"
         meta["heading"] = f"ins: {topic} orientation"
     else:
-        yaw, heading = track_heading(xy), "track"
+        # The direction of travel is the vehicle's heading; the child frame is turned from it by its mounting.
+        rot, heading = _yaw_rotations(track_heading(pos[:, :2])), "track"
+        if body.t_child_body is not None:
+            rot = rot @ body.t_child_body[:3, :3].T
         meta["heading"] = f"track: {topic} has zero quaternions"
+    if body.t_child_body is not None:
+        t_pc = np.zeros((len(pos), 4, 4))
+        t_pc[:, :3, :3], t_pc[:, :3, 3], t_pc[:, 3, 3] = rot, pos, 1.0
+        t_pv = t_pc @ body.t_child_body
+        pos, rot = t_pv[:, :3, 3], t_pv[:, :3, :3]
+    if body.note:
+        meta["odometry_frame"] = body.note
     track = PoseTrack(
         t_ns=t_ns,
-        xy=xy,
-        yaw_rad=yaw,
+        xy=pos[:, :2],
+        yaw_rad=np.arctan2(rot[:, 1, 0], rot[:, 0, 0]),
         crs=LOCAL_CRS,
         heading_source=heading,  # type: ignore[arg-type]
         alt_m=pos[:, 2],
@@ -422,7 +502,7 @@ def odometry_track(rows: OdomRows, topic: str, source: str, frame: str | None = 
         source=f"{source} {topic}",
         meta=meta,
     )
-    return track, frame or rows.child
+    return track, body.frame
 
 
 # -- NavSatFix + Imu ------------------------------------------------------------------------------

@@ -7,7 +7,8 @@ ROS2 bag folders (sqlite3 or mcap storage). Topics are found by message type and
 - LiDAR: ``sensor_msgs/PointCloud2`` (the busiest one);
 - pose, first that works (:mod:`.poses`): ``sensor_msgs/NavSatFix`` (+ ``sensor_msgs/Imu`` orientation for
   the heading) → UTM; ``/tf`` (a world frame such as ``map``/``world`` → the moving body) → local metric
-  frame; ``nav_msgs/Odometry`` → local metric frame. Local tracks have ``crs = "LOCAL"`` and say which frame
+  frame; ``nav_msgs/Odometry`` → local metric frame. Both prefer the REP-105 body frame (``base_link``,
+  ``base_footprint``): Odometry of a sensor or wheel frame is moved to it along /tf_static. Local tracks have ``crs = "LOCAL"`` and say which frame
   in ``meta["local_frame"]``: they are not georeferenced, so a map must be given in that same frame;
 - LiDAR extrinsics from ``/tf_static`` (cloud frame → vehicle frame), else the KITTI Velodyne mounting.
 
@@ -461,7 +462,9 @@ class RosRecording:
         return tf_track(self._tf(dynamic=True), topic, self.kind, self.frame)
 
     def _odom_track(self, topic: str) -> tuple[PoseTrack, str | None]:
-        return odometry_track(OdomRows.from_rows(self._topic_rows(topic)), topic, self.kind, self.frame)
+        graph = self._tf(dynamic=False)
+        static = graph.static_transform if self.use_calib else None
+        return odometry_track(OdomRows.from_rows(self._topic_rows(topic)), topic, self.kind, self.frame, static, graph.frames)
 
     # -- scans --------------------------------------------------------------------------------
     def _scan_message(self, pos: int, index: ScanIndex) -> tuple[Backend, RawMessage]:
