@@ -150,6 +150,9 @@ def _ros_notes(info: dict) -> list[str]:
         lines.append(f"damaged: {notes['damage']}{lost}")
     lines += [f"{role}: {text}" for role, text in notes.get("topic_choices", {}).items()]
     lines += [f"{key}: {notes[key]}" for key in ("counts", "clocks") if notes.get(key)]
+    intensity = (info.get("scan") or {}).get("intensity") or {}
+    if intensity.get("scale"):
+        lines.append(f"intensity: {intensity['scale']}")
     return lines
 
 

@@ -150,7 +150,7 @@ def test_transform_is_applied_in_float_like_a_float64_reference():
 def test_intensity_defaults_follow_the_sensor_layout():
     f = lambda *spec: [PointField(n, 4 * k, d) for k, (n, d) in enumerate(spec)]  # noqa: E731
     kitti = guess_intensity(f(("x", 7), ("y", 7), ("z", 7), ("i", 7)))
-    assert (kitti.field, kitti.max, kitti.sensor) == ("i", 1.0, "kitti")
+    assert (kitti.field, kitti.max, kitti.sensor) == ("i", 1.0, "xyzi")
     ouster = f(("x", 7), ("y", 7), ("z", 7), ("intensity", 7), ("t", 6), ("reflectivity", 4), ("ring", 2), ("noise", 4))
     assert guess_intensity(ouster).max == 1000.0 and guess_intensity(ouster).sensor == "ouster"
     assert guess_intensity(ouster, field_name="reflectivity").max == 255.0

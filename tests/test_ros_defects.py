@@ -357,3 +357,76 @@ def test_odometry_of_base_link_is_unchanged_and_other_child_frames_are_dropped(t
     pose = rec.info.notes["pose"]
     assert pose["vehicle_frame"] == "base_link" and "odometry_frame" not in pose
     assert pose["other_child_frames_dropped"] == "3 messages of child frame wheel_left (not 'base_link')"
+
+
+# -- 4. intensity: the field, its type and the scale used, said as such -----------------------------
+def cloud_mcap(path: Path, layout: list[tuple[str, str]], intensity: np.ndarray) -> Path:
+    """A ROS 2 MCAP with 3 clouds of the given structured ``layout`` (x, y, z random), one NavSatFix each."""
+    from test_ros_sources import F4, cloud
+
+    codes = {"<f4": F4, "<u2": 4, "<u1": 2}
+    offsets = np.dtype(layout)
+    fields = [(n, offsets.fields[n][1], codes[t]) for n, t in layout if not n.startswith("pad")]
+    rng = np.random.default_rng(3)
+    msgs = []
+    for k in range(3):
+        t = T0 + k * DT
+        data = np.zeros(len(intensity), dtype=layout)
+        data["x"], data["y"], data["z"] = rng.uniform(-20, 20, (3, len(intensity)))
+        data[fields[3][0]] = intensity
+        msgs.append(("/gps/fix", t, navsat(TS2, t, "gps", 48.0 + k * 1e-5, 11.0)))
+        msgs.append(
+            ("/points", t + 1, cloud(TS2, t + 1, "lidar", data.tobytes(), fields, 1, len(data), data.itemsize, data.nbytes))
+        )
+    return write_mcap_ros2(path, msgs)
+
+
+XYZI = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4")]
+OUSTER = XYZI + [("t", "<f4"), ("reflectivity", "<u2"), ("ring", "<u1"), ("pad", "<u1"), ("noise", "<u2")]
+
+
+def scale_of(rec: RosRecording) -> tuple[str, np.ndarray]:
+    points = next(rec.read_scans([0])).points
+    return rec.info.notes["intensity"]["scale"], points[:, 3]
+
+
+def test_float_intensity_in_0_255_without_sensor_fields_is_not_clipped_as_reflectance(tmp_path):
+    values = np.linspace(0, 212, 40, dtype=np.float32)
+    scale, got = scale_of(RosRecording(cloud_mcap(tmp_path / "v.mcap", XYZI, values)))
+    assert scale == (
+        "intensity field 'intensity' FLOAT32, 0-255 mapped to 0-1 "
+        "(values up to 212 in the first scan are not in [0, 1]: taken as 0-255)"
+    )
+    np.testing.assert_allclose(got, values / 255.0, rtol=1e-6)
+
+
+def test_reflectance_in_0_1_and_other_sensors_say_field_type_and_scale(tmp_path):
+    unit = np.linspace(0, 0.9, 40, dtype=np.float32)
+    scale, got = scale_of(RosRecording(cloud_mcap(tmp_path / "k.mcap", XYZI, unit)))
+    assert scale == (
+        "intensity field 'intensity' FLOAT32, 0-1 used as is "
+        "(only x, y, z and an intensity field, as KITTI's reflectance: taken as in [0, 1])"
+    )
+    np.testing.assert_allclose(got, unit, rtol=1e-6)
+    photons = np.linspace(0, 800, 40, dtype=np.float32)
+    ouster = RosRecording(cloud_mcap(tmp_path / "o.mcap", OUSTER, photons))
+    scale, got = scale_of(ouster)
+    assert scale == "intensity field 'intensity' FLOAT32, 0-1000 mapped to 0-1 (Ouster signal photons, default 1000)"
+    assert "KITTI" not in json.dumps(ouster.info.notes["intensity"])
+    np.testing.assert_allclose(got, photons / 1000.0, rtol=1e-6)
+    scale, got = scale_of(RosRecording(tmp_path / "o.mcap", intensity_max=90.0))
+    assert scale == "intensity field 'intensity' FLOAT32, 0-90 mapped to 0-1 (configured: --intensity-max 90)"
+    np.testing.assert_allclose(got, np.clip(photons / 90.0, 0, 1), rtol=1e-6)
+    counts = np.arange(40, dtype=np.uint16) * 1000
+    scale, _ = scale_of(RosRecording(cloud_mcap(tmp_path / "u.mcap", XYZI[:3] + [("intensity", "<u2")], counts)))
+    assert scale == "intensity field 'intensity' UINT16, 0-65535 mapped to 0-1 (the full UINT16 range)"
+
+
+def test_inspect_prints_the_intensity_scale_in_one_line(tmp_path):
+    path = cloud_mcap(tmp_path / "v.mcap", XYZI, np.linspace(0, 212, 40, dtype=np.float32))
+    with console.capture() as cap:
+        assert inspect_recording(path)
+    lines = [line for line in cap.get().splitlines() if line.startswith("intensity: ")]
+    assert lines == [
+        "intensity: intensity field 'intensity' FLOAT32, 0-255 mapped to 0-1 (values up to 212 in the first scan are not in [0, 1]: taken as 0-255)"
+    ]

@@ -10,6 +10,7 @@ from .pointcloud2 import (
     IntensitySpec,
     PointField,
     decode_pointcloud2,
+    fit_intensity_scale,
     guess_intensity,
     pointcloud2_to_xyzi,
 )
@@ -23,6 +24,7 @@ __all__ = [
     "PointField",
     "RosRecording",
     "decode_pointcloud2",
+    "fit_intensity_scale",
     "guess_intensity",
     "pointcloud2_to_xyzi",
     "summarize_recording",

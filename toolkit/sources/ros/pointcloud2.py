@@ -45,8 +45,9 @@ OUSTER_REFLECTIVITY_MAX = 255.0
 """Ouster calibrated ``reflectivity`` (firmware ≥ 2.1): 0–100 Lambertian, up to 255 for retro-reflectors."""
 SPINNING_INTENSITY_MAX = 255.0
 """Velodyne / Hesai / Livox drivers publish intensity as a float or uint8 in 0–255."""
-KITTI_INTENSITY_MAX = 1.0
-"""KITTI reflectance (kitti2bag's ``i``, kitti2mcap's ``intensity``) is already in [0, 1]."""
+UNIT_INTENSITY_MAX = 1.0
+"""A float intensity of a layout with no sensor-specific fields (KITTI reflectance: kitti2bag's ``i``,
+kitti2mcap's ``intensity``) is taken as already in [0, 1], unless its values say otherwise."""
 
 
 @dataclass(frozen=True)
@@ -80,17 +81,37 @@ class IntensitySpec:
     Attributes:
         field: the field name, or None when the cloud has none (intensity is then 0).
         max: the raw value that maps to 1.0; larger values are clipped.
-        sensor: what the field layout looks like ("kitti", "ouster", "spinning", "unknown").
+        sensor: what the field layout looks like ("xyzi": only x, y, z and the intensity, "ouster",
+            "spinning", "unknown").
         reason: one phrase saying why ``max`` was chosen (recorded in the source notes).
+        datatype: the field's PointField type name ("FLOAT32", "UINT16"…), "" without a field.
     """
 
     field: str | None
     max: float
     sensor: str
     reason: str
+    datatype: str = ""
+
+    @property
+    def scale(self) -> str:
+        """One line: the field, its type and the scale mapped to [0, 1], and why, e.g. "intensity field
+        'intensity' FLOAT32, 0-1000 mapped to 0-1 (Ouster signal photons, default 1000)"."""
+        if self.field is None:
+            return f"no intensity field; intensity set to 0 ({self.reason})"
+        mapped = "0-1 used as is" if self.max == 1.0 else f"0-{self.max:g} mapped to 0-1"
+        why = f"configured: --intensity-max {self.max:g}" if self.reason == "configured" else self.reason
+        return f"intensity field '{self.field}' {self.datatype}, {mapped} ({why})"
 
     def as_note(self) -> dict:
-        return {"field": self.field, "max": self.max, "sensor": self.sensor, "reason": self.reason}
+        return {
+            "field": self.field,
+            "datatype": self.datatype or None,
+            "max": self.max,
+            "sensor": self.sensor,
+            "reason": self.reason,
+            "scale": self.scale,
+        }
 
 
 @dataclass
@@ -234,9 +255,11 @@ def guess_intensity(
 
     The field is ``field_name`` when given, else the first of ``names`` present. The maximum is
     ``intensity_max`` when given, else a documented default for the sensor the layout looks like:
-    KITTI (only x, y, z and ``i``/``intensity``, float) 1.0; Ouster (``reflectivity``/``noise``/``range``
-    fields) 1000 for ``intensity``, 255 for ``reflectivity``; spinning LiDAR drivers with a ``ring`` or
-    Livox ``tag``/``line`` field 255; otherwise the integer type's maximum, or 1.0 for an unknown float.
+    Ouster (``reflectivity``/``noise``/``range`` fields) 1000 for ``intensity``, 255 for ``reflectivity``;
+    spinning LiDAR drivers with a ``ring`` or Livox ``tag``/``line`` field 255; an integer field its type's
+    maximum; a float field of any other layout (only x, y, z and ``i``/``intensity`` as KITTI writes, or
+    unknown) 1.0, i.e. taken as already in [0, 1] — :func:`fit_intensity_scale` corrects that from the
+    values where they exceed 1.
     """
     by_name = {f.name: f for f in fields if f.name}
     present = set(by_name)
@@ -254,29 +277,49 @@ def guess_intensity(
     elif "ring" in present or {"tag", "line"} <= present:
         sensor = "spinning"
     elif chosen is not None and present == xyz | {chosen} and chosen in ("i", "intensity"):
-        sensor = "kitti"
+        sensor = "xyzi"
     else:
         sensor = "unknown"
     if chosen is None:
-        return IntensitySpec(None, 1.0, sensor, "no intensity field; intensity set to 0")
+        return IntensitySpec(None, 1.0, sensor, f"none of the fields {', '.join(names)}")
+    f = by_name[chosen]
+    datatype = POINTFIELD_NAMES.get(f.datatype, str(f.datatype))
     if intensity_max is not None:
         if not intensity_max > 0:
             raise InputFormatError(f"intensity_max must be > 0, got {intensity_max}")
-        return IntensitySpec(chosen, float(intensity_max), sensor, "configured")
-    f = by_name[chosen]
+        return IntensitySpec(chosen, float(intensity_max), sensor, "configured", datatype)
     kind = np.dtype(POINTFIELD_TYPES.get(f.datatype, "f4")).kind
-    if sensor == "kitti" and kind == "f":
-        return IntensitySpec(chosen, KITTI_INTENSITY_MAX, sensor, "KITTI reflectance is already in [0, 1]")
     if sensor == "ouster":
         if chosen == "reflectivity":
-            return IntensitySpec(chosen, OUSTER_REFLECTIVITY_MAX, sensor, "Ouster calibrated reflectivity 0-255")
-        return IntensitySpec(chosen, OUSTER_INTENSITY_MAX, sensor, "Ouster signal photons; default 1000")
+            return IntensitySpec(chosen, OUSTER_REFLECTIVITY_MAX, sensor, "Ouster calibrated reflectivity", datatype)
+        return IntensitySpec(chosen, OUSTER_INTENSITY_MAX, sensor, "Ouster signal photons, default 1000", datatype)
     if sensor == "spinning" and (kind == "f" or f.datatype == 2):
-        return IntensitySpec(chosen, SPINNING_INTENSITY_MAX, sensor, "spinning-LiDAR driver intensity 0-255")
+        return IntensitySpec(chosen, SPINNING_INTENSITY_MAX, sensor, "spinning-LiDAR driver intensity", datatype)
     if kind in "iu":
         top = float(np.iinfo(np.dtype(POINTFIELD_TYPES[f.datatype])).max)
-        return IntensitySpec(chosen, top, sensor, f"{POINTFIELD_NAMES[f.datatype]} range")
-    return IntensitySpec(chosen, 1.0, sensor, "float intensity of an unknown sensor assumed in [0, 1]; set intensity_max if not")
+        return IntensitySpec(chosen, top, sensor, f"the full {datatype} range", datatype)
+    if sensor == "xyzi":
+        why = "only x, y, z and an intensity field, as KITTI's reflectance: taken as in [0, 1]"
+    else:
+        why = "a float field of an unknown sensor: taken as in [0, 1]"
+    return IntensitySpec(chosen, UNIT_INTENSITY_MAX, sensor, why, datatype)
+
+
+def fit_intensity_scale(spec: IntensitySpec, values: np.ndarray) -> IntensitySpec:
+    """``spec``, or where it takes a float field as already in [0, 1] (not configured) but ``values`` (the
+    field in a sample cloud) exceed 1, the scale they fit: 0-255 up to 255 (8-bit intensity sent as a
+    float), else 0 to their maximum."""
+    if spec.field is None or spec.max != 1.0 or spec.reason == "configured" or spec.datatype not in ("FLOAT32", "FLOAT64"):
+        return spec
+    finite = np.asarray(values, dtype=np.float64)
+    finite = finite[np.isfinite(finite)]
+    top = float(finite.max()) if len(finite) else 0.0
+    if top <= 1.0:
+        return spec
+    scale = SPINNING_INTENSITY_MAX if top <= SPINNING_INTENSITY_MAX else top
+    what = "taken as 0-255" if scale == SPINNING_INTENSITY_MAX else "scaled by that maximum; pass --intensity-max to set it"
+    why = f"values up to {top:g} in the first scan are not in [0, 1]: {what}"
+    return IntensitySpec(spec.field, scale, spec.sensor, why, spec.datatype)
 
 
 def pointcloud2_to_xyzi(

@@ -43,7 +43,15 @@ from ...track import PoseTrack
 from ..base import DEFAULT_SENSOR_HEIGHT_M, Scan, SourceInfo
 from .backend import Backend, RawMessage, TopicInfo, header_stamp, open_backend
 from .mcap_chunks import Location
-from .pointcloud2 import INTENSITY_NAMES, IntensitySpec, cloud_fields, guess_intensity, pointcloud2_to_xyzi
+from .pointcloud2 import (
+    INTENSITY_NAMES,
+    IntensitySpec,
+    cloud_fields,
+    decode_pointcloud2,
+    fit_intensity_scale,
+    guess_intensity,
+    pointcloud2_to_xyzi,
+)
 from .poses import (
     LOCAL_CRS,
     MAX_IMU_TILT_DEG,
@@ -498,6 +506,9 @@ class RosRecording:
                 intensity_max=self.intensity_max,
                 names=INTENSITY_NAMES,
             )
+            if spec.field is not None:  # the first cloud of this layout checks the scale the layout suggests
+                values = decode_pointcloud2(msg, [spec.field], drop_nonfinite=False)[spec.field]
+                spec = fit_intensity_scale(spec, values)
             self._specs[key] = spec
             self._info.notes["intensity"] = spec.as_note()
         return spec
