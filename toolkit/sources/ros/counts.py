@@ -65,6 +65,7 @@ def _mcap_counts(path: Path) -> tuple[dict[str, int], list[int]] | None:
 def storage_counts(files: Iterable[Path]) -> StorageCounts | None:
     """What the ``.db3`` and ``.mcap`` files of a bag hold, or None where a file cannot be counted (a
     compressed file, an MCAP without statistics, an unreadable one): then the metadata stays as it is."""
+    errors: tuple[type[Exception], ...] = (sqlite3.Error, *MCAP_ERRORS)
     counts: dict[str, int] = {}
     times: list[int] = []
     found = False
@@ -76,7 +77,7 @@ def storage_counts(files: Iterable[Path]) -> StorageCounts | None:
                 got = _mcap_counts(path)
             else:
                 continue
-        except (sqlite3.Error, *MCAP_ERRORS):
+        except errors:
             return None
         if got is None:
             return None
