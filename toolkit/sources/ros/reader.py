@@ -7,7 +7,8 @@ ROS2 bag folders (sqlite3 or mcap storage). Topics are found by message type and
 - LiDAR: ``sensor_msgs/PointCloud2`` (the busiest one);
 - pose, first that works (:mod:`.poses`): ``sensor_msgs/NavSatFix`` (+ ``sensor_msgs/Imu`` orientation for
   the heading) → UTM; ``/tf`` (a world frame such as ``map``/``world`` → the moving body) → local metric
-  frame; ``nav_msgs/Odometry`` → local metric frame. Local tracks have ``crs = "LOCAL"`` and say which frame
+  frame; ``nav_msgs/Odometry`` → local metric frame. Both prefer the REP-105 body frame (``base_link``,
+  ``base_footprint``): Odometry of a sensor or wheel frame is moved to it along /tf_static. Local tracks have ``crs = "LOCAL"`` and say which frame
   in ``meta["local_frame"]``: they are not georeferenced, so a map must be given in that same frame;
 - LiDAR extrinsics from ``/tf_static`` (cloud frame → vehicle frame), else the KITTI Velodyne mounting.
 
@@ -42,7 +43,15 @@ from ...track import PoseTrack
 from ..base import DEFAULT_SENSOR_HEIGHT_M, Scan, SourceInfo
 from .backend import Backend, RawMessage, TopicInfo, header_stamp, open_backend
 from .mcap_chunks import Location
-from .pointcloud2 import INTENSITY_NAMES, IntensitySpec, cloud_fields, guess_intensity, pointcloud2_to_xyzi
+from .pointcloud2 import (
+    INTENSITY_NAMES,
+    IntensitySpec,
+    cloud_fields,
+    decode_pointcloud2,
+    fit_intensity_scale,
+    guess_intensity,
+    pointcloud2_to_xyzi,
+)
 from .poses import (
     LOCAL_CRS,
     MAX_IMU_TILT_DEG,
@@ -142,7 +151,10 @@ class RosRecording:
             :func:`~.pointcloud2.guess_intensity`).
         drop_zero_points: drop points at exactly (0, 0, 0), the "no return" marker of Ouster and others.
         crs: UTM CRS for a NavSatFix track (default: the zone of the data).
-        allow_truncated: read a truncated MCAP up to where it ends (noted) instead of failing.
+        salvage: read an MCAP whose data section is cut off or corrupt up to the damage, keeping every
+            complete message (noted in ``info.notes["salvaged"]``), instead of refusing it
+            (``topotraj ingest --salvage``). A damaged summary section or footer loses no message and is
+            read either way (``info.notes["damage"]``).
         use_calib: apply the /tf_static LiDAR extrinsics (default); False uses the KITTI Velodyne mounting
             for every cloud, as the reference code does (``topotraj ingest --no-calib``).
     """
@@ -160,7 +172,7 @@ class RosRecording:
         intensity_max: float | None = None,
         drop_zero_points: bool = True,
         crs: str | None = None,
-        allow_truncated: bool = True,
+        salvage: bool = False,
         use_calib: bool = True,
     ) -> None:
         self.path = Path(path)
@@ -171,7 +183,7 @@ class RosRecording:
         self.drop_zero_points = drop_zero_points
         self.crs = crs
         self.use_calib = use_calib
-        backend = open_backend(self.path, allow_truncated=allow_truncated)
+        backend = open_backend(self.path, salvage=salvage)
         self._backend = backend  # kept only as the template for reopen(); holds no open file
         try:
             self.topics: dict[str, TopicInfo] = dict(backend.topics)
@@ -458,7 +470,9 @@ class RosRecording:
         return tf_track(self._tf(dynamic=True), topic, self.kind, self.frame)
 
     def _odom_track(self, topic: str) -> tuple[PoseTrack, str | None]:
-        return odometry_track(OdomRows.from_rows(self._topic_rows(topic)), topic, self.kind, self.frame)
+        graph = self._tf(dynamic=False)
+        static = graph.static_transform if self.use_calib else None
+        return odometry_track(OdomRows.from_rows(self._topic_rows(topic)), topic, self.kind, self.frame, static, graph.frames)
 
     # -- scans --------------------------------------------------------------------------------
     def _scan_message(self, pos: int, index: ScanIndex) -> tuple[Backend, RawMessage]:
@@ -492,6 +506,9 @@ class RosRecording:
                 intensity_max=self.intensity_max,
                 names=INTENSITY_NAMES,
             )
+            if spec.field is not None:  # the first cloud of this layout checks the scale the layout suggests
+                values = decode_pointcloud2(msg, [spec.field], drop_nonfinite=False)[spec.field]
+                spec = fit_intensity_scale(spec, values)
             self._specs[key] = spec
             self._info.notes["intensity"] = spec.as_note()
         return spec
