@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 from mcap.exceptions import McapError
 
-from ...errors import SourceError
+from ...errors import SourceError, reason
 from .counts import count_mismatch, storage_counts
 from .damage import DataSection, data_damage, read_footer, refusal, rosbag1_damage, salvage_note, summary_damage
 from .lib_errors import CHUNK_ERRORS, MCAP_ERRORS, SUMMARY_ERRORS, rosbags_errors
@@ -149,15 +149,6 @@ def summary_gaps(summary: Any) -> list[str]:
     if schemas:
         gaps.append(f"schemas {sorted(schemas)} of its channels are not listed")
     return gaps
-
-
-def reason(err: BaseException, limit: int = 240) -> str:
-    """ "Type: message" of an exception on one line, at most ``limit`` characters of message (a type
-    definition that a library quotes whole is cut); the type alone where the message is empty."""
-    text = " ".join(str(err).split()).rstrip(".")
-    if len(text) > limit:
-        text = text[: limit - 1].rstrip() + "…"
-    return f"{type(err).__name__}: {text}" if text else type(err).__name__
 
 
 def _corrupt(path: Path, topics: Iterable[str], n: int, err: BaseException, also: Iterable[str] = ()) -> SourceError:
