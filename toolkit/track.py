@@ -6,12 +6,47 @@ one :class:`PoseTrack`; everything downstream (keyframes, labels, shards) reads 
 
 from __future__ import annotations
 
+from bisect import bisect_left
 from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 
+from .errors import InputFormatError
+
 HeadingSource = Literal["ins", "track"]
+
+NONFINITE_NOTE = "nonfinite_poses_dropped"
+"""``PoseTrack.meta`` key (and recording note) of the rows dropped for a non-finite position or yaw."""
+
+
+def increasing_rows(t_ns: np.ndarray) -> np.ndarray:
+    """(N,) bool: the rows kept so that ``t_ns`` (N,), in its given order, strictly increases.
+
+    The longest strictly increasing subsequence: the fewest rows are dropped, whether one stamp jumps
+    back or ahead; of equal stamps (a repeated stamp) the first is kept. O(N log N).
+    """
+    t = np.asarray(t_ns, np.int64)
+    n = len(t)
+    # Longest strictly decreasing run read from the end = longest increasing run preferring early rows.
+    tails: list[int] = []  # tails[k]: the largest last-read value (negated stamp) ending a run of k + 1
+    tail_row: list[int] = []
+    prev = np.full(n, -1, np.int64)
+    for i in range(n - 1, -1, -1):
+        v = int(-t[i])
+        k = bisect_left(tails, v)
+        if k == len(tails):
+            tails.append(v)
+            tail_row.append(i)
+        else:
+            tails[k], tail_row[k] = v, i
+        prev[i] = tail_row[k - 1] if k else -1
+    keep = np.zeros(n, bool)
+    i = tail_row[-1] if tail_row else -1
+    while i >= 0:
+        keep[i] = True
+        i = int(prev[i])
+    return keep
 
 
 @dataclass
@@ -29,6 +64,11 @@ class PoseTrack:
         alt_m: (N,) altitude in metres (NaN where unknown).
         frame_index: (N,) int64 index of each pose in its source (e.g. the oxts file number).
         source: a short human name of where the track came from.
+        meta: source details; per-row arrays (length N) in it are kept aligned with the rows.
+
+    Invariants, enforced on construction: ``t_ns`` strictly increases (sources sort and drop repeated
+    stamps themselves; a track that does not is refused with :class:`InputFormatError`), and every
+    position and yaw is finite: rows that are not are dropped and listed in ``meta[NONFINITE_NOTE]``.
     """
 
     t_ns: np.ndarray
@@ -51,6 +91,30 @@ class PoseTrack:
             self.frame_index = np.arange(n, dtype=np.int64)
         if not (len(self.xy) == len(self.yaw_rad) == len(self.frame_index) == n):
             raise ValueError(f"pose track arrays disagree in length: t {n}, xy {len(self.xy)}, yaw {len(self.yaw_rad)}")
+        finite = np.isfinite(self.xy).all(axis=1) & np.isfinite(self.yaw_rad)
+        if not finite.all():
+            self._drop_rows(finite)
+        back = np.flatnonzero(np.diff(self.t_ns) <= 0)
+        if len(back):
+            i = int(back[0]) + 1
+            raise InputFormatError(
+                f"{self.source or 'pose track'}: pose times must increase, but row {i} (frame {int(self.frame_index[i])}, "
+                f"{int(self.t_ns[i])} ns) is not after row {i - 1} ({int(self.t_ns[i - 1])} ns)"
+                f"{' and ' + str(len(back) - 1) + ' more' if len(back) > 1 else ''}; a store with such a track is "
+                "defective: re-ingest its recording"
+            )
+
+    def _drop_rows(self, keep: np.ndarray) -> None:
+        """Keep only the rows ``keep`` (N,) bool, noting the frames of the others in ``meta``."""
+        assert self.frame_index is not None  # set before
+        n = len(self.t_ns)
+        dropped = self.frame_index[~keep]
+        self.meta = {k: v[keep] if isinstance(v, np.ndarray) and v.shape[:1] == (n,) else v for k, v in self.meta.items()}
+        self.meta[NONFINITE_NOTE] = {"count": int(len(dropped)), "frames": [int(f) for f in dropped[:20]]}
+        self.t_ns, self.xy, self.yaw_rad = self.t_ns[keep], self.xy[keep], self.yaw_rad[keep]
+        self.frame_index = self.frame_index[keep]
+        self.latlon = None if self.latlon is None else np.asarray(self.latlon)[keep]
+        self.alt_m = None if self.alt_m is None else np.asarray(self.alt_m)[keep]
 
     def __len__(self) -> int:
         return len(self.t_ns)
