@@ -73,8 +73,9 @@ def predict_command(
         from topotraj.toolkit.export.recording import StoreExporter
 
         exporter = StoreExporter(export_mcap, store, with_lidar)
-    sink = open_sink(out, header(store, topomap, predictor.label, predictor.run))
-    total = int(store.array("keyframes/t_ns").shape[0])
+    meta = header(store, topomap, predictor.label, predictor.run)
+    sink = open_sink(out, meta)
+    total = meta["keyframes"] - meta["keyframes_without_scan"]
     try:
         with make_progress() as bars:
             task = bars.add_task(f"predict {predictor.label}", total=total)
@@ -86,7 +87,11 @@ def predict_command(
         if exporter is not None:
             exporter.abort()
         raise
-    console.print(f"{n} keyframes of {store.name} predicted by {predictor.label} → {out}")
+    skipped = meta["keyframes_without_scan"]
+    console.print(
+        f"{n} keyframes of {store.name} predicted by {predictor.label} → {out}"
+        + (f"; {skipped} keyframes without a LiDAR scan skipped" if skipped else "")
+    )
     if exporter is not None:
         exporter.close()
         console.print(f"MCAP for Foxglove: {export_mcap}")

@@ -16,7 +16,7 @@ import numpy as np
 import zarr
 
 from .bev import quantize, rasterize
-from .errors import StoreError, TopotrajError
+from .errors import SourceError, StoreError, TopotrajError
 from .grid import PAPER_GRID, BevGrid
 from .labels.keyframes import select_keyframes
 from .labels.labelling import keyframe_arrays, label_track
@@ -38,8 +38,8 @@ from .shards.store import (
     write_arrays,
 )
 from .sources import SourceOptions, open_recording
-from .sources.sync import DEFAULT_MAX_GAP_NS, poses_at
-from .track import PoseTrack
+from .sources.sync import DEFAULT_MAX_GAP_NS, scan_aligned
+from .track import NONFINITE_NOTE, PoseTrack
 from .version import TOOL_VERSION
 
 
@@ -100,15 +100,60 @@ def track_arrays(track: PoseTrack, keyframes: np.ndarray) -> dict[str, np.ndarra
 
 
 def scan_aligned_track(rec, max_gap_ns: int = DEFAULT_MAX_GAP_NS) -> tuple[PoseTrack, np.ndarray]:
-    """One pose per usable LiDAR scan and the scans' indices: the recording's own pairing when it has
-    one (KITTI synced drives pair by frame number), else poses interpolated to each scan stamp."""
+    """A pose track without the LiDAR's gaps and the scan of each of its frames (N,), -1 where none.
+
+    The recording's own pairing when it has one (KITTI synced drives: every OXTS frame, paired with the
+    scan of its file number), else poses interpolated to each scan stamp and, inside gaps of the LiDAR,
+    at nominal scan times (:func:`~topotraj.toolkit.sources.sync.scan_aligned`).
+    """
     pair = getattr(rec, "scan_pose_track", None)
     if pair is not None:
         return pair()
-    track, idx = poses_at(rec.pose_track(), rec.scan_times_ns(), max_gap_ns)
-    rec.info.notes["scans_without_pose"] = int(len(rec.scan_times_ns()) - len(idx))
-    rec.info.notes["scan_pose"] = f"poses interpolated to each scan stamp (gap ≤ {max_gap_ns / 1e9:g} s)"
-    return track, idx
+    track, scans, notes = scan_aligned(rec.pose_track(), rec.scan_times_ns(), max_gap_ns)
+    rec.info.notes.update(notes)
+    return track, scans
+
+
+def scan_arrays(track: PoseTrack, keyframes: np.ndarray, scans: np.ndarray, scan_t: np.ndarray) -> dict[str, np.ndarray]:
+    """``keyframes/scan_index`` (K,), -1 for a keyframe without a scan, and ``keyframes/scan_dt_ns`` (K,),
+    scan minus keyframe time (0 where there is no scan)."""
+    idx = scans[keyframes]
+    has = idx >= 0
+    dt = np.zeros(len(keyframes), np.int64)
+    dt[has] = scan_t[idx[has]] - track.t_ns[keyframes[has]]
+    return {"keyframes/scan_index": idx, "keyframes/scan_dt_ns": dt}
+
+
+def _count_without_scan(has_scan: np.ndarray, stats: dict, notes: dict) -> None:
+    """``stats.keyframes_without_scan`` and, where there are any, a recording note on them."""
+    stats["keyframes_without_scan"] = missing = int(np.count_nonzero(~has_scan))
+    if missing:
+        notes["keyframes_without_scan"] = (
+            f"{missing} of {len(has_scan)} keyframes have no LiDAR scan: their BEV row is zero, keyframes/scan_index "
+            "is -1 and they are no sample (they stay past and future of others)"
+        )
+
+
+def _check_track(source_path: Path, rec, track: PoseTrack, scans: np.ndarray | None) -> None:
+    """Refuse a recording with fewer than two usable frames (with a LiDAR: frames with a scan), naming
+    non-overlapping scan and pose clocks where that is why; note the non-finite poses dropped."""
+    usable = len(track) if scans is None else int(np.count_nonzero(scans >= 0))
+    if len(track) < 2 or usable < 2:
+        if scans is not None and getattr(rec, "scan_pose_track", None) is None:
+            from .sources.ros.summary import clock_mismatch
+
+            scan_t, pose_t = rec.scan_times_ns(), rec.pose_track().t_ns
+            span = (int(scan_t.min()), int(scan_t.max())) if len(scan_t) else None
+            clocks = clock_mismatch(span, (int(pose_t[0]), int(pose_t[-1]))) if span else None
+            if clocks:
+                raise SourceError(
+                    f"{source_path}: {clocks}; record the LiDAR and the poses on one clock (use_sim_time for every "
+                    "node or for none), or pass --pose-topic with a pose topic stamped on the LiDAR's clock"
+                )
+        what = "usable poses" if scans is None else "scans with a pose"
+        raise StoreError(f"{source_path}: only {min(usable, len(track))} {what}; nothing to ingest")
+    if NONFINITE_NOTE in track.meta:
+        rec.info.notes.setdefault(NONFINITE_NOTE, track.meta[NONFINITE_NOTE])
 
 
 def _resume_key(source_path: Path, options: IngestOptions, topomap: TopoMap | None) -> str:
@@ -147,7 +192,8 @@ def _open_resumable(final: Path, key: str):
 
 def write_bev(group, rec, scan_index: np.ndarray, start: int, options: IngestOptions, progress: Progress | None) -> None:
     """Rasterise the scans of every keyframe from row ``start`` on, one shard (64 rows) at a time,
-    recording progress after each shard so a killed ingest resumes where it stopped.
+    recording progress after each shard so a killed ingest resumes where it stopped. A keyframe
+    without a scan (``scan_index`` −1) gets an all-zero row.
 
     Compressing and writing a shard runs in a background thread while the next one is rasterised
     (Blosc releases the GIL), so the two overlap on a multi-core machine.
@@ -166,7 +212,10 @@ def write_bev(group, rec, scan_index: np.ndarray, start: int, options: IngestOpt
         for a in range(start, total, step):
             b = min(a + step, total)
             block = np.empty((b - a, 3, *options.grid.shape), np.uint8)
-            for j, scan in enumerate(rec.read_scans(scan_index[a:b])):
+            idx = scan_index[a:b]
+            rows = np.flatnonzero(idx >= 0)
+            block[idx < 0] = 0
+            for j, scan in zip(rows, rec.read_scans(idx[rows]), strict=True):
                 block[j] = quantize(rasterize(scan.points, options.grid))  # sources give intensity in [0, 1]
             if pending is not None:
                 pending.result()  # one shard in flight at most; re-raises a failed write
@@ -206,19 +255,20 @@ def ingest_recording(
             track, scans = scan_aligned_track(rec)
         else:
             track, scans = rec.pose_track(), None
-        if len(track) < 2:
-            what = "scans with a pose" if lidar else "usable poses"
-            raise StoreError(f"{source_path}: only {len(track)} {what}; nothing to ingest")
+        _check_track(source_path, rec, track, scans)
         keyframes = select_keyframes(track.xy, options.labels.keyframe_spacing_m)
         stats: dict = {"frames": len(track), "keyframes": int(len(keyframes)), "bev": bool(lidar)}
         arrays = track_arrays(track, keyframes)
+        has_scan = None
         if lidar:
             assert scans is not None  # scan_aligned_track ran
-            scan_t = rec.scan_times_ns()
-            arrays["keyframes/scan_index"] = scans[keyframes]
-            arrays["keyframes/scan_dt_ns"] = scan_t[scans[keyframes]] - track.t_ns[keyframes]
+            arrays.update(scan_arrays(track, keyframes, scans, rec.scan_times_ns()))
+            has_scan = arrays["keyframes/scan_index"] >= 0
+            _count_without_scan(has_scan, stats, rec.info.notes)
         if topomap is not None:
-            label_arr, label_stats = label_track(track, topomap, options.labels, options.grid, str(source_path), progress)
+            label_arr, label_stats = label_track(
+                track, topomap, options.labels, options.grid, str(source_path), progress, keyframe_ok=has_scan
+            )
             arrays.update(label_arr)
             stats.update(label_stats)
         key = _resume_key(source_path, options, topomap)

@@ -34,18 +34,29 @@ PREDICTIONS_KIND = "topotraj-predictions"
 FORMATS = (".zarr", ".csv", ".json")
 
 
+def predictable_keyframes(store: ShardStore) -> np.ndarray:
+    """Ranks (K',) of the keyframes predict serves: every keyframe, except on a store with a LiDAR BEV
+    those without a scan (``keyframes/scan_index`` −1: an all-zero BEV row that is no input)."""
+    if store.has_bev:
+        return np.flatnonzero(store.read("keyframes/scan_index") >= 0)
+    return np.arange(int(store.array("keyframes/t_ns").shape[0]))
+
+
 def keyframe_batches(store: ShardStore, topomap: TopoMap, chunk: int = 256) -> Iterator[EvalBatch]:
-    """Every keyframe of ``store`` in order, ``chunk`` at a time, with its past and local route
-    against ``topomap`` (``future`` is None: nothing here looks ahead)."""
+    """Every keyframe of :func:`predictable_keyframes` in order, ``chunk`` at a time, with its past and
+    local route against ``topomap`` (``future`` is None: nothing here looks ahead)."""
     poses = store.read("keyframes/pose")
     if len(poses) == 0:
         raise StoreError(f"{store.path} has no keyframes; nothing to predict")
+    served = predictable_keyframes(store)
+    if len(served) == 0:
+        raise StoreError(f"{store.path}: none of its {len(poses)} keyframes has a LiDAR scan; nothing to predict")
     params = LabelParams.from_dict(store.attrs["label_params"])
     route_xy = map_in_crs(topomap, store.attrs["crs"])
     check_map_near(poses[:, :2], route_xy, str(store.path), topomap.meta.get("path", "the map"))
     match = track_along_route(poses[:, :2], route_xy, params.route).index
-    for a in range(0, len(poses), chunk):
-        ranks = np.arange(a, min(a + chunk, len(poses)))
+    for a in range(0, len(served), chunk):
+        ranks = served[a : a + chunk]
         past, route, route_past = keyframe_context(poses, match, route_xy, ranks, params)
         yield EvalBatch(past=past, route=route, route_past=route_past, store=store, keyframe=ranks)
 
@@ -68,6 +79,7 @@ def header(store: ShardStore, topomap: TopoMap, model: str, model_run: dict | No
         "map": map_attrs(topomap),
         "crs": store.attrs.get("crs"),
         "keyframes": int(store.array("keyframes/t_ns").shape[0]),
+        "keyframes_without_scan": int(store.array("keyframes/t_ns").shape[0]) - len(predictable_keyframes(store)),
         "frame": "ego metres of each keyframe: x right, y forward; pose is UTM x, y (m), yaw (rad, 0 = east, CCW)",
     }
 
@@ -81,7 +93,10 @@ def _rows(batch: EvalBatch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 class ZarrSink:
     """A zarr v3 group: ``keyframe`` (K,), ``t_ns`` (K,), ``pose`` (K, 3), ``modes`` (K, M, T, 2)
-    float32 ego metres, ``probs`` (K, M) float32; attributes from :func:`header`."""
+    float32 ego metres, ``probs`` (K, M) float32; attributes from :func:`header`. Row k is keyframe k;
+    the row of a keyframe without a scan (not predicted) holds ``keyframe`` −1, ``t_ns`` −1 and NaN."""
+
+    FILL = {"keyframe": -1, "t_ns": -1, "pose": np.nan, "modes": np.nan, "probs": np.nan}
 
     def __init__(self, path: Path, meta: dict):
         self.path, self.meta, self.count = path, meta, int(meta["keyframes"])
@@ -100,10 +115,19 @@ class ZarrSink:
                 ("modes", "float32", (m, t, 2)),
                 ("probs", "float32", (m,)),
             ):
-                self.group.create_array(name, shape=(self.count, *tail), dtype=dtype, chunks=(min(1024, self.count), *tail))
+                self.group.create_array(
+                    name,
+                    shape=(self.count, *tail),
+                    dtype=dtype,
+                    chunks=(min(1024, self.count), *tail),
+                    fill_value=self.FILL[name],
+                )
         a, b = int(kf[0]), int(kf[-1]) + 1
         for name, value in (("keyframe", kf), ("t_ns", t_ns), ("pose", pose), ("modes", pred.modes), ("probs", pred.probs)):
-            cast("zarr.Array", self.group[name])[a:b] = value
+            arr = cast("zarr.Array", self.group[name])
+            block = np.full((b - a, *arr.shape[1:]), self.FILL[name], dtype=arr.dtype)
+            block[kf - a] = value  # keyframes between a and b that were not predicted keep the fill
+            arr[a:b] = block
 
     def close(self) -> None:
         self.group.attrs["complete"] = True
@@ -207,10 +231,11 @@ def predict_store(
     on_chunk: Callable[[EvalBatch, Prediction], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> int:
-    """Predict every keyframe of ``store`` and hand each chunk to ``sinks`` (and ``on_chunk``).
-    Returns the number of keyframes predicted. Sinks are closed when all went well, and dropped
-    (no partial file left) when anything failed or was interrupted."""
-    total = int(store.array("keyframes/t_ns").shape[0])
+    """Predict every keyframe of ``store`` that has its inputs (:func:`predictable_keyframes`: not
+    those without a LiDAR scan) and hand each chunk to ``sinks`` (and ``on_chunk``). Returns the
+    number of keyframes predicted. Sinks are closed when all went well, and dropped (no partial file
+    left) when anything failed or was interrupted."""
+    total = len(predictable_keyframes(store))
     done = 0
     try:
         for batch in keyframe_batches(store, topomap, chunk):

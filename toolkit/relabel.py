@@ -74,7 +74,8 @@ def _relabel_locked(
                 f"{path}: keyframe spacing {params.keyframe_spacing_m} m selects other keyframes than the stored "
                 "LiDAR BEV; rerun topotraj ingest --overwrite with that spacing instead"
             )
-    arrays, label_stats = label_track(track, topomap, params, grid, str(path), progress)
+    has_scan = store.read("keyframes/scan_index") >= 0 if store.has_bev else None  # keyframes without a scan are no sample
+    arrays, label_stats = label_track(track, topomap, params, grid, str(path), progress, keyframe_ok=has_scan)
     keep = [n for n in store.names() if n not in layout.LABEL_ARRAYS and not n.startswith("keyframes/")]
     if store.has_bev:
         keep += [n for n in store.names() if n.startswith("keyframes/")]

@@ -41,12 +41,22 @@ def check_map_near(track_xy: np.ndarray, route_xy: np.ndarray, source: str, map_
 
 
 def label_track(
-    track: PoseTrack, topomap: TopoMap, params: LabelParams, grid: BevGrid, where: str, progress: Progress | None
+    track: PoseTrack,
+    topomap: TopoMap,
+    params: LabelParams,
+    grid: BevGrid,
+    where: str,
+    progress: Progress | None,
+    keyframe_ok: np.ndarray | None = None,
 ) -> tuple[dict[str, np.ndarray], dict]:
-    """(per-sample label arrays, label statistics) of ``track`` against ``topomap``."""
+    """(per-sample label arrays, label statistics) of ``track`` against ``topomap``.
+
+    ``keyframe_ok``: (K,) bool per keyframe of ``track``, False where the keyframe may not be a sample
+    (no LiDAR scan); see :func:`build_labels`.
+    """
     route_xy = map_in_crs(topomap, track.crs)
     check_map_near(track.xy, route_xy, where, topomap.meta.get("path", "the map"))
-    labels = build_labels(track, route_xy, params)
+    labels = build_labels(track, route_xy, params, keyframe_ok)
     done = [0]
 
     def tick(k: int) -> None:

@@ -113,22 +113,31 @@ def keyframe_context(
     return past, route, route_past
 
 
-def build_labels(track: PoseTrack, route_xy: np.ndarray, params: LabelParams = LabelParams()) -> SampleLabels:
+def build_labels(
+    track: PoseTrack, route_xy: np.ndarray, params: LabelParams = LabelParams(), keyframe_ok: np.ndarray | None = None
+) -> SampleLabels:
     """Keyframes of ``track`` and their labels against the map polyline ``route_xy`` (M, 2, UTM).
 
     A keyframe becomes a sample when it has ``num_future`` future points (counting itself when
-    ``include_current``) and ``min_past`` previous keyframes.
+    ``include_current``) and ``min_past`` previous keyframes, and ``keyframe_ok`` (K,) bool, when
+    given, is True for it (False: no LiDAR scan; such keyframes still give others their past and future).
     """
     kf = select_keyframes(track.xy, params.keyframe_spacing_m)
+    if keyframe_ok is not None and len(keyframe_ok) != len(kf):
+        raise ValueError(f"keyframe_ok has {len(keyframe_ok)} rows for {len(kf)} keyframes")
     poses = track.poses[kf]
     rt = track_along_route(poses[:, :2], route_xy, params.route)
     first_future = 0 if params.include_current else 1
     keep = []
+    without_scan = 0
     for rank in range(len(kf)):
         if rank < params.min_past:
             continue
         if rank + first_future + params.num_future > len(kf):
             break
+        if keyframe_ok is not None and not keyframe_ok[rank]:
+            without_scan += 1
+            continue
         keep.append(rank)
     keep_a = np.asarray(keep, dtype=np.int64)
     n, f = len(keep_a), params.num_future
@@ -142,7 +151,8 @@ def build_labels(track: PoseTrack, route_xy: np.ndarray, params: LabelParams = L
         "keyframes": int(len(kf)),
         "samples": int(n),
         "dropped_short_past": int(min(params.min_past, len(kf))),
-        "dropped_short_future": int(max(0, len(kf) - params.min_past - n)),
+        "dropped_short_future": int(max(0, len(kf) - params.min_past - n - without_scan)),
+        "samples_without_scan": without_scan,
         "route_far_matches": int(rt.far[keep_a].sum()) if n else 0,
         "route_distance_median_m": float(np.median(rt.distance_m[keep_a])) if n else float("nan"),
         "route_distance_max_m": float(np.max(rt.distance_m[keep_a])) if n else float("nan"),

@@ -15,7 +15,7 @@ import numpy as np
 from ..errors import InputFormatError, SourceError
 from ..files import sha256_file
 from ..geo import meridian_convergence, utm_crs_for, wgs84_to_utm
-from ..track import PoseTrack
+from ..track import PoseTrack, increasing_rows
 from .base import DEFAULT_SENSOR_HEIGHT_M, Scan, SourceInfo
 
 OXTS_FIELDS = (
@@ -36,6 +36,9 @@ ODOMETRY_TO_RAW = {
 """KITTI odometry sequence → its raw drive folder (relative to a KITTI raw root), for the sequences the paper
 uses (SPEC §9). Sequence 08 is raw frames 1100–5170 of its drive; the reference CSV covers the whole drive."""
 
+MAX_BAD_FRAMES = 0.10
+"""A drive with more than this share of OXTS frames non-finite or stamped back in time is refused."""
+
 VELO_TO_EGO = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 """Rotation from a forward-left-up frame (Velodyne, IMU) to ego right-forward-up: ego x = −y, ego y = x."""
 
@@ -55,6 +58,50 @@ def parse_kitti_timestamps(path: Path) -> np.ndarray:
                 f"{path}: line {i + 1} {s!r} is not a KITTI timestamp (YYYY-MM-DD HH:MM:SS.fffffffff)"
             ) from None
     return out
+
+
+def frame_stamps(stamps: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """The stamp (N,) int64 ns of each frame number ``index`` (N,) from a ``timestamps.txt`` (-1: none)."""
+    out = np.full(len(index), -1, dtype=np.int64)
+    inside = (index >= 0) & (index < len(stamps))
+    out[inside] = stamps[index[inside]]
+    return out
+
+
+def usable_frames(t_ns: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Which frames of a synced drive to use: (rows (K,) in file order, {reason: dropped rows}).
+
+    Frames are in file-number order, which is the order they were taken in; a frame is dropped when it
+    has no stamp (``t_ns`` −1), is not ``valid`` (e.g. non-finite values), or its stamp does not follow:
+    the fewest frames are dropped so that the stamps of the rest strictly increase, the first of a
+    repeated stamp kept ("duplicate": the same stamp as the frame before; else "backwards", also for a
+    stamp that jumps ahead). Reasons without rows are left out.
+    """
+    t_ns = np.asarray(t_ns, np.int64)
+    stamped = t_ns >= 0
+    rows = np.flatnonzero(stamped & valid)
+    order = increasing_rows(t_ns[rows])
+    kept = rows[order]
+    out_of_order = rows[~order]
+    before = rows[np.maximum(np.flatnonzero(~order) - 1, 0)]  # the usable frame before each
+    repeat = (before < out_of_order) & (t_ns[before] == t_ns[out_of_order])
+    dropped = {
+        "without_timestamp": np.flatnonzero(~stamped),
+        "nonfinite_packet": np.flatnonzero(stamped & ~valid),
+        "duplicate_timestamp": out_of_order[repeat],
+        "backwards_timestamp": out_of_order[~repeat],
+    }
+    return kept, {k: v for k, v in dropped.items() if len(v)}
+
+
+def _frames(index: np.ndarray, dropped: dict[str, np.ndarray], limit: int = 10) -> str:
+    """``dropped`` rows as frame numbers, one clause per reason, e.g. "frames 51 (backwards_timestamp)"."""
+    parts = []
+    for reason, rows in dropped.items():
+        shown = ", ".join(str(int(index[r])) for r in rows[:limit])
+        more = f" and {len(rows) - limit} more" if len(rows) > limit else ""
+        parts.append(f"{'frame' if len(rows) == 1 else 'frames'} {shown}{more} ({reason.replace('_', ' ')})")
+    return "; ".join(parts)
 
 
 def read_oxts_packet(path: Path) -> np.ndarray:
@@ -147,17 +194,15 @@ class KittiRawDrive:
         stamps = parse_kitti_timestamps(ts_path)
         index = np.array([int(f.stem) for f in files], dtype=np.int64)
         packets = np.stack([read_oxts_packet(f) for f in files])
-        has_stamp = index < len(stamps)
-        t_ns = np.where(has_stamp, stamps[np.minimum(index, len(stamps) - 1)], -1)
-        ok = t_ns >= 0
-        dropped_no_stamp = int((~ok).sum())
-        # Time must increase; KITTI occasionally repeats a stamp. Keep the first of each.
-        order = np.argsort(t_ns[ok], kind="stable")
-        idx_ok = np.flatnonzero(ok)[order]
-        t_sorted = t_ns[idx_ok]
-        keep = np.concatenate([[True], np.diff(t_sorted) > 0]) if len(t_sorted) else np.zeros(0, bool)
-        dropped_dup = int((~keep).sum())
-        sel = idx_ok[keep]
+        t_ns = frame_stamps(stamps, index)
+        sel, dropped = usable_frames(t_ns, np.isfinite(packets[:, [0, 1, 5]]).all(axis=1))
+        bad = len(dropped.get("nonfinite_packet", [])) + len(dropped.get("backwards_timestamp", []))
+        if bad > MAX_BAD_FRAMES * len(files):
+            raise SourceError(
+                f"{self.oxts_dir}: {bad} of {len(files)} OXTS frames have a non-finite lat/lon/yaw or a timestamp "
+                f"that goes back in time ({_frames(index, dropped)}); more than {MAX_BAD_FRAMES:.0%} are unusable, "
+                "so the drive is refused: re-extract it from the KITTI raw archive"
+            )
         if len(sel) == 0:
             raise SourceError(f"{ts_path}: no OXTS frame has a timestamp; the drive has no usable poses")
         p = packets[sel]
@@ -173,10 +218,12 @@ class KittiRawDrive:
             yaw_frame="utm-grid (INS yaw + meridian convergence)",
             meridian_convergence_rad=float(np.mean(gamma)),
             oxts_frames=len(files),
-            dropped_without_timestamp=dropped_no_stamp,
-            dropped_duplicate_timestamp=dropped_dup,
-            timestamps="local time read as UTC, ns",
+            dropped_without_timestamp=len(dropped.get("without_timestamp", [])),
+            dropped_duplicate_timestamp=len(dropped.get("duplicate_timestamp", [])),
+            timestamps="local time read as UTC, ns; frames in file order, a frame whose stamp does not follow is dropped",
         )
+        if dropped:
+            self.info.notes["dropped_oxts_frames"] = _frames(index, dropped)
         return PoseTrack(
             t_ns=t_ns[sel],
             xy=xy,
@@ -210,25 +257,46 @@ class KittiRawDrive:
         else:
             stamps = parse_kitti_timestamps(self.oxts_dir / "timestamps.txt")
             self.info.notes["scan_time"] = "oxts/timestamps.txt (no velodyne timestamps.txt; frames are synced)"
-        out = np.full(len(index), -1, dtype=np.int64)
-        inside = index < len(stamps)
-        out[inside] = stamps[index[inside]]
-        return out
+        return frame_stamps(stamps, index)
+
+    def usable_scans(self) -> np.ndarray:
+        """(S,) bool per Velodyne file: False where ``velodyne_points/timestamps.txt`` gives it no stamp,
+        or a stamp that does not follow the frames before it (such scans are refused, noted)."""
+        files = self.velodyne_files()
+        ts_path = self.velo_dir / "timestamps.txt"
+        if not files or not ts_path.is_file():
+            return np.ones(len(files), bool)
+        index = np.array([int(f.stem) for f in files], dtype=np.int64)
+        keep, dropped = usable_frames(self.scan_times_ns(), np.ones(len(files), bool))
+        if dropped:
+            self.info.notes["refused_scans"] = f"{ts_path.relative_to(self.path)}: " + _frames(index, dropped)
+        usable = np.zeros(len(files), bool)
+        usable[keep] = True
+        return usable
 
     def scan_pose_track(self) -> tuple[PoseTrack, np.ndarray]:
-        """(pose track with one pose per scan, scan indices). A ``_sync`` drive's scan i belongs to
-        OXTS frame i (file numbers match), as in the reference; scans without that OXTS frame are left out."""
+        """(the full pose track, (N,) scan index of each of its frames, -1 where none).
+
+        A ``_sync`` drive's scan i belongs to OXTS frame i (file numbers match), as in the reference.
+        Every OXTS frame keeps its pose whether or not it has a scan file, so keyframes follow the pose
+        track however many scans are missing; scans without that OXTS frame are left out.
+        """
         track = self.pose_track()
         files = self.velodyne_files()
         scan_frame = np.array([int(f.stem) for f in files], dtype=np.int64)
         assert track.frame_index is not None  # PoseTrack fills it in __post_init__
-        pos = {int(f): i for i, f in enumerate(track.frame_index)}
-        pairs = [(s, pos[int(f)]) for s, f in enumerate(scan_frame) if int(f) in pos]
-        self.info.notes["scans_without_pose"] = len(files) - len(pairs)
-        self.info.notes["scan_pose"] = "OXTS frame with the scan's file number (synced drive)"
-        scans = np.array([p[0] for p in pairs], dtype=np.int64)
-        rows = np.array([p[1] for p in pairs], dtype=np.int64)
-        return track.subset(rows), scans
+        row = np.searchsorted(track.frame_index, scan_frame)  # frame_index increases (file order)
+        row_c = np.minimum(row, max(len(track) - 1, 0))
+        paired = (row < len(track)) & (track.frame_index[row_c] == scan_frame)
+        usable = paired & self.usable_scans()
+        scans = np.full(len(track), -1, dtype=np.int64)
+        scans[row[usable]] = np.flatnonzero(usable)
+        self.info.notes["scans_without_pose"] = int(np.count_nonzero(~paired))
+        self.info.notes["frames_without_scan"] = int(np.count_nonzero(scans < 0))
+        self.info.notes["scan_pose"] = (
+            "OXTS frame with the scan's file number (synced drive); OXTS frames without a scan keep their pose"
+        )
+        return track, scans
 
     def velo_to_ego(self) -> tuple[np.ndarray, np.ndarray]:
         """(R (3,3), t (3,)) mapping Velodyne points to the ego frame: p_ego = R p_velo + t.
