@@ -2,9 +2,12 @@
 names, dtypes, shapes and chunking, used by the writer, the reader, ``inspect`` and docs/formats.md.
 
 Three kinds of arrays (first axis):
-- ``track/*``: every pose frame of the recording (T) — lets ``topotraj label`` recompute labels;
+- ``track/*``: every pose frame of the recording (T), times strictly increasing — lets ``topotraj label``
+  recompute labels; with a LiDAR also the frames whose scan is missing (a gap-free track);
 - ``keyframes/*`` and ``bev``: every keyframe (K) — the BEV is per keyframe so label changes that keep
-  the keyframes never need the LiDAR again;
+  the keyframes never need the LiDAR again. ``keyframes/scan_index`` −1 marks a keyframe without a
+  scan (missing or refused): its ``bev`` row is all zero and it is never a sample, only the past or
+  future of others;
 - everything at the root: one row per sample (N); ``sample_keyframe`` points into the keyframes.
 """
 
@@ -50,19 +53,38 @@ def array_specs(grid: BevGrid, num_future: int, num_past: int, route_points: int
     th, tw = grid.scaled_shape(target_scale)
     f, p, r = num_future, num_past, route_points
     return [
-        ArraySpec("track/t_ns", "int64", (), "T", "pose time, ns (KITTI: local time read as UTC)"),
+        ArraySpec("track/t_ns", "int64", (), "T", "pose time, ns, strictly increasing (KITTI: local time read as UTC)"),
         ArraySpec("track/pose", "float64", (3,), "T", "UTM easting, northing (m), yaw (rad, 0 = east, CCW)"),
         ArraySpec("track/latlon", "float64", (2,), "T", "WGS84 latitude, longitude (deg)"),
-        ArraySpec("track/frame_index", "int64", (), "T", "index of the pose in its source (oxts file number, message number)"),
+        ArraySpec(
+            "track/frame_index",
+            "int64",
+            (),
+            "T",
+            "index of the pose in its source: oxts file number; MCAP/bag with LiDAR: the scan (-1: interpolated in a "
+            "gap of the LiDAR); else the pose message number",
+        ),
         ArraySpec("keyframes/track_index", "int64", (), "K", "row of track/* of each keyframe"),
         ArraySpec("keyframes/t_ns", "int64", (), "K", "keyframe time, ns"),
         ArraySpec("keyframes/pose", "float64", (3,), "K", "keyframe UTM x, y (m), yaw (rad)"),
         ArraySpec(
-            "keyframes/scan_index", "int64", (), "K", "scan of the source rasterised for this keyframe (-1: none)", optional=True
+            "keyframes/scan_index",
+            "int64",
+            (),
+            "K",
+            "scan of the source rasterised for this keyframe; -1: no scan (missing or refused): all-zero bev row, no sample",
+            optional=True,
         ),
-        ArraySpec("keyframes/scan_dt_ns", "int64", (), "K", "scan time minus keyframe time, ns", optional=True),
-        ArraySpec("bev", "uint8", (3, h, w), "K", "LiDAR BEV: intensity, height, density, quantised v·255", optional=True),
-        ArraySpec("sample_keyframe", "int64", (), "N", "row of keyframes/* (and bev) of each sample"),
+        ArraySpec("keyframes/scan_dt_ns", "int64", (), "K", "scan time minus keyframe time, ns (0 where no scan)", optional=True),
+        ArraySpec(
+            "bev",
+            "uint8",
+            (3, h, w),
+            "K",
+            "LiDAR BEV: intensity, height, density, quantised v·255 (all zero where keyframes/scan_index is -1)",
+            optional=True,
+        ),
+        ArraySpec("sample_keyframe", "int64", (), "N", "row of keyframes/* (and bev) of each sample; always one with a scan"),
         ArraySpec("t_ns", "int64", (), "N", "sample time, ns"),
         ArraySpec("pose", "float64", (3,), "N", "sample UTM x, y (m), yaw (rad)"),
         ArraySpec("future", "float32", (f, 2), "N", "future ground truth, ego metres (x right, y forward), near → far"),
