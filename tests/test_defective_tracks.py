@@ -335,3 +335,34 @@ def test_mcap_scan_stamps_out_of_order_are_used_in_stamp_order(tmp_path):
     notes = store.attrs["source"]["notes"]
     assert notes["scan_order"].startswith("1 scans are stamped earlier") and "1 scans repeat" in notes["scan_order"]
     assert notes["poses_in_scan_gaps"].startswith("1 poses")  # the repeat's slot is filled from the poses
+
+
+def test_reference_csv_rows_without_a_position_are_dropped_with_a_note(tmp_path):
+    from topotraj.toolkit.sources.keyframe_csv import ReferenceKeyframeCsv
+
+    rows = [f"{1317384000 + i * 0.3:.6f},{49.0 + i * 2e-5:.8f},{8.4:.8f},112.0,0" for i in range(20)]
+    rows[7] = "1317384002.100000,nan,8.4,112.0,0"
+    rows[12] = "1317384003.600000,49.0003,inf,112.0,0"
+    path = tmp_path / "kitti_99.csv"
+    path.write_text("\n".join(rows) + "\n")
+    src = ReferenceKeyframeCsv(path)
+    track = src.pose_track()
+    assert len(track) == 18 and np.isfinite(track.xy).all()
+    assert "2 rows" in src.info.notes["dropped_rows"]
+    half = [f"{1317384000 + i * 0.3:.6f},{49.0 + i * 2e-5:.8f},{'nan' if i % 2 else '8.4'},112.0,0" for i in range(20)]
+    path.write_text("\n".join(half) + "\n")
+    with pytest.raises(InputFormatError, match="rows have no valid latitude/longitude"):
+        ReferenceKeyframeCsv(path).pose_track()
+
+
+def test_verify_finds_a_sample_at_a_keyframe_without_a_scan(gappy, tmp_path):
+    import zarr
+
+    from topotraj.toolkit.shards.verify import verify_store
+
+    store = tmp_path / gappy.path.name
+    shutil.copytree(gappy.path, store)
+    assert verify_store(store) == []
+    scanless = int(np.flatnonzero(gappy.read("keyframes/scan_index") < 0)[0])
+    zarr.open_array(str(store / "sample_keyframe"), mode="r+")[5] = scanless
+    assert verify_store(store) == ["array sample_keyframe: 1 sample(s) at keyframes without a LiDAR scan (first at row 5)"]

@@ -65,6 +65,8 @@ class StoreExporter:
         if self.recording is None:
             return None
         scan_index = self.store.read("keyframes/scan_index")[keyframes]
+        if np.any(scan_index < 0):  # keyframes without a scan are never samples, nor predicted
+            raise StoreError(f"{self.store.path}: keyframes {keyframes[scan_index < 0].tolist()} have no LiDAR scan to export")
         return [s.points for s in self.recording.read_scans(scan_index)]
 
     def close(self) -> dict[str, int]:

@@ -143,7 +143,8 @@ def _chunk_problems(path: Path, name: str, arr: zarr.Array, all_chunks: bool) ->
 
 
 def _index_problems(group_arrays: dict[str, zarr.Array]) -> list[str]:
-    """Row pointers within range: ``sample_keyframe`` into the keyframes, ``keyframes/track_index`` into the track."""
+    """Row pointers within range: ``sample_keyframe`` into the keyframes, ``keyframes/track_index`` into the track;
+    no sample at a keyframe without a scan."""
     problems = []
     for name, target in (("sample_keyframe", "keyframes/t_ns"), ("keyframes/track_index", "track/t_ns")):
         if name not in group_arrays or target not in group_arrays:
@@ -158,6 +159,17 @@ def _index_problems(group_arrays: dict[str, zarr.Array]) -> list[str]:
             problems.append(
                 f"array {name}: {int(bad.sum())} row(s) outside 0…{n - 1} of {target} (first at row {int(np.argmax(bad))})"
             )
+    if problems or "sample_keyframe" not in group_arrays or "keyframes/scan_index" not in group_arrays:
+        return problems
+    try:  # a keyframe without a LiDAR scan (scan_index -1, zero BEV) is never a sample
+        scanless = np.asarray(group_arrays["keyframes/scan_index"][...])[np.asarray(group_arrays["sample_keyframe"][...])] < 0
+    except Exception:
+        return problems  # already reported by the chunk check
+    if scanless.any():
+        problems.append(
+            f"array sample_keyframe: {int(scanless.sum())} sample(s) at keyframes without a LiDAR scan "
+            f"(first at row {int(np.argmax(scanless))})"
+        )
     return problems
 
 

@@ -62,6 +62,14 @@ class ReferenceKeyframeCsv:
         lat = np.array([r[1] for r in rows])
         lon = np.array([r[2] for r in rows])
         alt = np.array([r[3] for r in rows])
+        bad = ~(np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90) & (np.abs(lon) <= 180))
+        if bad.any():  # PoseTrack drops non-finite poses, but projecting them first would fail
+            if bad.mean() > 0.1:
+                raise InputFormatError(
+                    f"{self.path}: {int(bad.sum())} of {len(bad)} rows have no valid latitude/longitude; fix the file"
+                )
+            self.info.notes["dropped_rows"] = f"{int(bad.sum())} rows without a valid latitude/longitude (lines dropped)"
+            t, lat, lon, alt = t[~bad], lat[~bad], lon[~bad], alt[~bad]
         crs = self.crs or utm_crs_for(lat, lon)
         xy = wgs84_to_utm(lat, lon, crs)
         self.info.files = [{"path": self.path.name, "sha256": sha256_file(self.path)}]

@@ -47,7 +47,8 @@ def make_scan_index(
 ) -> ScanIndex:
     """The index from what the metadata pass read of each scan message (in pass order; ``order`` puts them
     in reading order where given). Writes ``scan_stamps`` and, for stamps out of order or repeated,
-    ``scan_stamp_order`` to ``notes``; scans keep their message order either way."""
+    ``scan_stamp_order`` to ``notes``; the index keeps message order (ingest pairs scans with poses in stamp
+    order, :func:`~topotraj.toolkit.sources.sync.scan_aligned`)."""
     log_ns = np.array(logs, dtype=np.int64)
     t_ns = np.array(stamps, dtype=np.int64)
     if order is not None:
@@ -63,7 +64,7 @@ def make_scan_index(
     dup = int(np.count_nonzero(np.diff(np.sort(t_ns)) == 0))
     if back or dup:
         notes["scan_stamp_order"] = (
-            f"{back} scans are stamped earlier than the one before and {dup} share a stamp; scans keep their message order"
+            f"{back} scans are stamped earlier than the one before and {dup} share a stamp; ingest uses the scans in stamp order and drops repeats"
         )
     located = bool(locs) and all(loc is not None for loc in locs)
     return ScanIndex(log_ns, t_ns, frames, list(locs) if located else None)  # type: ignore[arg-type]
