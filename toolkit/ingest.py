@@ -19,7 +19,7 @@ from .bev import quantize, rasterize
 from .errors import StoreError, TopotrajError
 from .grid import PAPER_GRID, BevGrid
 from .labels.keyframes import select_keyframes
-from .labels.labelling import keyframe_arrays, label_track
+from .labels.labelling import keyframe_arrays, label_track, write_labels
 from .labels.samples import LabelParams
 from .maps.io import load_map, map_attrs  # noqa: F401  (load_map: also part of this module's API)
 from .maps.topomap import TopoMap
@@ -217,10 +217,10 @@ def ingest_recording(
             scan_t = rec.scan_times_ns()
             arrays["keyframes/scan_index"] = scans[keyframes]
             arrays["keyframes/scan_dt_ns"] = scan_t[scans[keyframes]] - track.t_ns[keyframes]
+        labels = None
         if topomap is not None:
-            label_arr, label_stats = label_track(track, topomap, options.labels, options.grid, str(source_path), progress)
-            arrays.update(label_arr)
-            stats.update(label_stats)
+            labels = label_track(track, topomap, options.labels, str(source_path))
+            stats.update(labels.stats)
         key = _resume_key(source_path, options, topomap)
         resumed = _open_resumable(final, key) if lidar else None
         if resumed is not None:
@@ -230,9 +230,11 @@ def ingest_recording(
             group, bev_done = begin_store(final, overwrite=True), 0
             specs = layout.specs_by_name(options.grid, options.labels)
             write_arrays(group, specs, arrays)
+            if labels is not None:
+                write_labels(group, specs, labels, options.grid, options.labels, progress)
             if lidar:
                 create_array(group, specs["bev"], len(keyframes))
-            group.attrs["resume"] = {"key": key, "bev_done": 0}
+            group.attrs["resume"] = {"key": key, "bev_done": 0}  # from here on a rerun resumes
         if lidar:
             write_bev(group, rec, arrays["keyframes/scan_index"], bev_done, options, progress)
         attrs = _stores_attrs(track, rec.info, options, topomap, stats, source_path)

@@ -10,7 +10,7 @@ import numpy as np
 from .errors import StoreError
 from .grid import BevGrid
 from .labels.keyframes import select_keyframes
-from .labels.labelling import keyframe_arrays, label_track
+from .labels.labelling import keyframe_arrays, label_track, write_labels
 from .labels.samples import LabelParams
 from .maps.io import map_attrs
 from .maps.topomap import TopoMap
@@ -74,17 +74,18 @@ def _relabel_locked(
                 f"{path}: keyframe spacing {params.keyframe_spacing_m} m selects other keyframes than the stored "
                 "LiDAR BEV; rerun topotraj ingest --overwrite with that spacing instead"
             )
-    arrays, label_stats = label_track(track, topomap, params, grid, str(path), progress)
+    labels = label_track(track, topomap, params, str(path))
     keep = [n for n in store.names() if n not in layout.LABEL_ARRAYS and not n.startswith("keyframes/")]
     if store.has_bev:
         keep += [n for n in store.names() if n.startswith("keyframes/")]
-    else:
-        arrays.update(keyframe_arrays(track, keyframes))
+    specs = layout.specs_by_name(grid, params)
     group = clone_store_for_rewrite(path, keep)
-    write_arrays(group, layout.specs_by_name(grid, params), arrays)
+    if not store.has_bev:
+        write_arrays(group, specs, keyframe_arrays(track, keyframes))
+    write_labels(group, specs, labels, grid, params, progress)
     attrs = dict(store.attrs)
     stats = dict(attrs.get("stats", {}))
-    stats.update(label_stats)
+    stats.update(labels.stats)
     attrs.update(label_params=params.to_dict(), labelled=True, stats=stats, map=map_attrs(topomap))
     finish_store(group, path, attrs)
-    return int(label_stats["samples"])
+    return int(labels.stats["samples"])
