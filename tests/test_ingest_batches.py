@@ -1,4 +1,4 @@
-"""Ingest of long drives: label rasters are written a shard at a time."""
+"""Ingest that fails or is interrupted leaves only resumable partials; label rasters are written a shard at a time."""
 
 from __future__ import annotations
 
@@ -8,7 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zarr
+from conftest import make_lidar_drive
 
+from topotraj.toolkit.errors import InputFormatError
 from topotraj.toolkit.grid import BevGrid
 from topotraj.toolkit.ingest import ingest_recording, load_map
 from topotraj.toolkit.labels.labelling import map_in_crs
@@ -17,10 +20,59 @@ from topotraj.toolkit.labels.samples import LabelParams, build_labels
 from topotraj.toolkit.relabel import relabel_store, stored_track
 from topotraj.toolkit.shards.layout import SAMPLES_PER_SHARD, specs_by_name
 from topotraj.toolkit.shards.store import ShardStore, begin_store, partial_path, write_arrays
+from topotraj.toolkit.shards.verify import verify_store
 from topotraj.toolkit.synth.plain_drive import write_plain_drive
 
 RASTER_BYTES_PER_SAMPLE = 300 * 400 + 75 * 100 + 10 * 75 * 100 * 2
 """route_mask + traj_mask + heatmap of one sample on the paper grid: 0.28 MB."""
+
+
+def _truncate(bin_path: Path) -> bytes:
+    data = bin_path.read_bytes()
+    bin_path.write_bytes(data[:-5])
+    return data
+
+
+def test_failure_before_any_bev_shard_leaves_no_partial(tmp_path):
+    drive, clicks = make_lidar_drive(tmp_path / "rec", length_m=200)
+    first = sorted((drive / "velodyne_points" / "data").glob("*.bin"))[0]
+    data = _truncate(first)
+    with pytest.raises(InputFormatError, match="not a multiple of 16"):
+        ingest_recording(drive, tmp_path / "s", load_map(clicks))
+    assert list((tmp_path / "s").iterdir()) == []  # no partial store, no lock file
+    first.write_bytes(data)
+    assert verify_store(ingest_recording(drive, tmp_path / "s", load_map(clicks)).store) == []
+
+
+def test_failure_after_a_bev_shard_keeps_the_partial_and_says_so(tmp_path):
+    drive, clicks = make_lidar_drive(tmp_path / "rec", length_m=300)
+    topomap = load_map(clicks)
+    fresh = ingest_recording(drive, tmp_path / "fresh", topomap)
+    scan = int(ShardStore(fresh.store).read("keyframes/scan_index")[100])  # in the second 64-keyframe shard
+    path = drive / "velodyne_points" / "data" / f"{scan:010d}.bin"
+    data = _truncate(path)
+    with pytest.raises(
+        InputFormatError, match=r"not a multiple of 16.*the 64 keyframes of BEV rasterised so far are kept in .*\.zarr\.partial"
+    ):
+        ingest_recording(drive, tmp_path / "s", topomap)
+    part = partial_path(tmp_path / "s" / fresh.store.name)
+    assert zarr.open_group(str(part), mode="r").attrs["resume"]["bev_done"] == 64
+    path.write_bytes(data)
+    res = ingest_recording(drive, tmp_path / "s", topomap)
+    assert res.stats["resumed_at_keyframe"] == 64 and not part.exists()
+    np.testing.assert_array_equal(ShardStore(res.store).read("bev"), ShardStore(fresh.store).read("bev"))
+
+
+def test_interrupt_while_labelling_leaves_no_partial(tmp_path):
+    drive, clicks = write_plain_drive(tmp_path / "rec", seed=4, length_m=400)
+
+    def interrupt(stage, done, total):
+        if stage == "labels" and done >= 64:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        ingest_recording(drive, tmp_path / "s", load_map(clicks), progress=interrupt)
+    assert list((tmp_path / "s").iterdir()) == []
 
 
 def reference_rasters(labels, grid, params) -> dict[str, np.ndarray]:
@@ -83,3 +135,18 @@ def test_peak_memory_of_labelling_does_not_grow_with_the_drive(labelled, tmp_pat
     finally:
         tracemalloc.stop()
     assert again.samples == res.samples and peak < 2 * shard_bytes, f"{peak / 1e6:.0f} MB"
+
+
+def test_interrupted_relabel_keeps_the_store_and_leaves_no_partial(labelled, tmp_path):
+    res, topomap = labelled
+    path = tmp_path / res.store.name
+    shutil.copytree(res.store, path)
+
+    def interrupt(stage, done, total):
+        if stage == "labels" and done >= SAMPLES_PER_SHARD:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        relabel_store(path, topomap, include_current=False, progress=interrupt)
+    assert not partial_path(path).exists() and verify_store(path) == []
+    assert ShardStore(path).attrs["label_params"]["include_current"]  # the old labels, untouched

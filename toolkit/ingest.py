@@ -29,6 +29,7 @@ from .shards.store import (
     array_for_write,
     begin_store,
     create_array,
+    discard_partial,
     finish_store,
     is_complete,
     partial_path,
@@ -129,20 +130,45 @@ def _resume_key(source_path: Path, options: IngestOptions, topomap: TopoMap | No
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
+def _partial_attrs(part: Path) -> dict[str, Any]:
+    """The attributes of the partial store ``part`` (JSON written by ingest or label); {} when it is
+    missing or unreadable."""
+    if not (part / "zarr.json").is_file():
+        return {}
+    try:
+        return dict(zarr.open_group(str(part), mode="r").attrs)
+    except Exception:
+        return {}
+
+
+def _resume_info(attrs: dict[str, Any]) -> dict[str, Any]:
+    """The ``resume`` record of a partial store: {key, bev_done}; {} when there is none (a partial left
+    by ``topotraj label`` or a finished one has ``resume: null``)."""
+    resume = attrs.get("resume") or {}
+    return resume if isinstance(resume, dict) else {}
+
+
 def _open_resumable(final: Path, key: str):
     """(group, BEV rows already written) of a partial store started with the same ``key``, or None."""
     part = partial_path(final)
-    if not (part / "zarr.json").is_file():
+    resume = _resume_info(_partial_attrs(part))
+    if resume.get("key") != key:
         return None
     try:
         g = zarr.open_group(str(part), mode="r+")
     except Exception:
         return None
-    attrs: dict[str, Any] = dict(g.attrs)  # JSON written by ingest
-    resume = attrs.get("resume") or {}  # a partial left by ``topotraj label`` has ``resume: null``
-    if not isinstance(resume, dict) or resume.get("key") != key:
-        return None
     return g, int(resume.get("bev_done", 0))
+
+
+def _settle_partial(final: Path) -> int:
+    """After an ingest into ``final`` failed or was interrupted: keep its partial store when a rerun can
+    use it (BEV rows to resume from, or a finished store whose rename was cut off), else remove it.
+    Returns the BEV rows kept (0: nothing was kept)."""
+    done = int(_resume_info(_partial_attrs(partial_path(final))).get("bev_done", 0))
+    if done == 0:
+        discard_partial(final)
+    return done
 
 
 def write_bev(group, rec, scan_index: np.ndarray, start: int, options: IngestOptions, progress: Progress | None) -> None:
@@ -189,8 +215,10 @@ def ingest_recording(
     given) and write its store.
 
     A complete store of the same name is skipped unless ``options.overwrite``. The store is built
-    under a temporary name; a killed run leaves that partial store behind and the next run with the
-    same inputs resumes its BEV where it stopped, then renames it into place.
+    under a temporary name; a run that fails or is interrupted after rasterising BEV shards leaves that
+    partial store behind (and says so in its error), and the next run with the same inputs resumes its
+    BEV where it stopped, then renames it into place. A partial with nothing to resume is removed (a
+    SIGKILL leaves it, and the next run discards or resumes it).
     """
     options = options or IngestOptions()
     source_path = Path(source_path)
@@ -222,24 +250,33 @@ def ingest_recording(
             labels = label_track(track, topomap, options.labels, str(source_path))
             stats.update(labels.stats)
         key = _resume_key(source_path, options, topomap)
-        resumed = _open_resumable(final, key) if lidar else None
-        if resumed is not None:
-            group, bev_done = resumed
-            stats["resumed_at_keyframe"] = bev_done
-        else:
-            group, bev_done = begin_store(final, overwrite=True), 0
-            specs = layout.specs_by_name(options.grid, options.labels)
-            write_arrays(group, specs, arrays)
-            if labels is not None:
-                write_labels(group, specs, labels, options.grid, options.labels, progress)
+        try:
+            resumed = _open_resumable(final, key) if lidar else None
+            if resumed is not None:
+                group, bev_done = resumed
+                stats["resumed_at_keyframe"] = bev_done
+            else:
+                group, bev_done = begin_store(final, overwrite=True), 0
+                specs = layout.specs_by_name(options.grid, options.labels)
+                write_arrays(group, specs, arrays)
+                if labels is not None:
+                    write_labels(group, specs, labels, options.grid, options.labels, progress)
+                if lidar:
+                    create_array(group, specs["bev"], len(keyframes))
+                group.attrs["resume"] = {"key": key, "bev_done": 0}  # from here on a rerun resumes
             if lidar:
-                create_array(group, specs["bev"], len(keyframes))
-            group.attrs["resume"] = {"key": key, "bev_done": 0}  # from here on a rerun resumes
-        if lidar:
-            write_bev(group, rec, arrays["keyframes/scan_index"], bev_done, options, progress)
-        attrs = _stores_attrs(track, rec.info, options, topomap, stats, source_path)
-        attrs["resume"] = None
-        finish_store(group, final, attrs)
+                write_bev(group, rec, arrays["keyframes/scan_index"], bev_done, options, progress)
+            attrs = _stores_attrs(track, rec.info, options, topomap, stats, source_path)
+            attrs["resume"] = None
+            finish_store(group, final, attrs)
+        except BaseException as e:
+            kept = _settle_partial(final)
+            if kept and isinstance(e, TopotrajError):
+                e.args = (
+                    f"{e}; the {kept} keyframes of BEV rasterised so far are kept in {partial_path(final).name}, "
+                    "and rerunning the same ingest resumes there",
+                )
+            raise
         return IngestResult(str(source_path), final, int(stats.get("samples", 0)), False, stats)
 
 

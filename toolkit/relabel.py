@@ -16,7 +16,7 @@ from .maps.io import map_attrs
 from .maps.topomap import TopoMap
 from .progress import Progress
 from .shards import layout
-from .shards.store import ShardStore, clone_store_for_rewrite, finish_store, store_lock, write_arrays
+from .shards.store import ShardStore, clone_store_for_rewrite, discard_partial, finish_store, store_lock, write_arrays
 from .track import PoseTrack
 
 
@@ -80,12 +80,16 @@ def _relabel_locked(
         keep += [n for n in store.names() if n.startswith("keyframes/")]
     specs = layout.specs_by_name(grid, params)
     group = clone_store_for_rewrite(path, keep)
-    if not store.has_bev:
-        write_arrays(group, specs, keyframe_arrays(track, keyframes))
-    write_labels(group, specs, labels, grid, params, progress)
-    attrs = dict(store.attrs)
-    stats = dict(attrs.get("stats", {}))
-    stats.update(labels.stats)
-    attrs.update(label_params=params.to_dict(), labelled=True, stats=stats, map=map_attrs(topomap))
-    finish_store(group, path, attrs)
+    try:
+        if not store.has_bev:
+            write_arrays(group, specs, keyframe_arrays(track, keyframes))
+        write_labels(group, specs, labels, grid, params, progress)
+        attrs = dict(store.attrs)
+        stats = dict(attrs.get("stats", {}))
+        stats.update(labels.stats)
+        attrs.update(label_params=params.to_dict(), labelled=True, stats=stats, map=map_attrs(topomap))
+        finish_store(group, path, attrs)
+    except BaseException:
+        discard_partial(path)  # nothing in it to resume; the store at ``path`` is unchanged
+        raise
     return int(labels.stats["samples"])

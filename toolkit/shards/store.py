@@ -143,6 +143,14 @@ def _partial_is_finished(part: Path) -> bool:
         return False
 
 
+def discard_partial(final: Path) -> None:
+    """Remove the partial store of ``final`` that a failed or interrupted write left, unless it is
+    finished (then :func:`recover_store` completes the swap instead)."""
+    part = partial_path(Path(final))
+    if part.exists() and not _partial_is_finished(part):
+        shutil.rmtree(part, ignore_errors=True)
+
+
 def recover_store(final: Path) -> str | None:
     """Finish a swap that a kill interrupted: when ``final`` is missing and its partial is complete,
     rename the partial into place and drop old versions left aside. Returns a note, or None."""
