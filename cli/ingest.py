@@ -99,9 +99,10 @@ def ingest_command(
 
         outcomes = ingest_many(list(sources), out, maps, options, workers, progress)
     results = [r for r in outcomes if isinstance(r, IngestResult)]
-    failures = [(Path(r.source), r.message) for r in outcomes if isinstance(r, IngestFailure)]
-    for _, message in failures:
-        err_console.print(f"[bold red]failed:[/] {escape(message)}", highlight=False, soft_wrap=True)
+    failures = [r for r in outcomes if isinstance(r, IngestFailure)]
+    for f in failures:
+        line = f.message if f.source in f.message else f"{f.source}: {f.message}"  # every line names its recording
+        err_console.print(f"[bold red]failed:[/] {escape(line)}", highlight=False, soft_wrap=True)
     table = Table(title=f"ingest → {out}")
     for col in ("recording", "store", "frames", "keyframes", "samples", "BEV", "route dist. median (m)", "note"):
         table.add_column(col)
@@ -121,7 +122,7 @@ def ingest_command(
         )
     console.print(table)
     if failures:
-        fail(f"{len(failures)} of {len(sources)} recording(s) failed: " + "; ".join(f"{p.name}: {m}" for p, m in failures))
+        fail(f"{len(failures)} of {len(sources)} recording(s) failed (listed above); {len(results)} ingested into {out}")
 
 
 @user_errors

@@ -1,4 +1,5 @@
-"""Ingest that fails or is interrupted leaves only resumable partials; label rasters are written a shard at a time."""
+"""Batches of recordings: one bad recording fails alone, failed ingests leave only resumable partials, and label
+rasters are written a shard at a time."""
 
 from __future__ import annotations
 
@@ -10,21 +11,60 @@ import numpy as np
 import pytest
 import zarr
 from conftest import make_lidar_drive
+from typer.testing import CliRunner
 
+from topotraj.cli.app import app
 from topotraj.toolkit.errors import InputFormatError
 from topotraj.toolkit.grid import BevGrid
-from topotraj.toolkit.ingest import ingest_recording, load_map
+from topotraj.toolkit.ingest import IngestFailure, IngestOptions, IngestResult, ingest_many, ingest_recording, load_map
 from topotraj.toolkit.labels.labelling import map_in_crs
 from topotraj.toolkit.labels.rasters import heatmaps, route_mask, trajectory_mask
 from topotraj.toolkit.labels.samples import LabelParams, build_labels
 from topotraj.toolkit.relabel import relabel_store, stored_track
 from topotraj.toolkit.shards.layout import SAMPLES_PER_SHARD, specs_by_name
-from topotraj.toolkit.shards.store import ShardStore, begin_store, partial_path, write_arrays
+from topotraj.toolkit.shards.store import ShardStore, begin_store, is_complete, partial_path, write_arrays
 from topotraj.toolkit.shards.verify import verify_store
 from topotraj.toolkit.synth.plain_drive import write_plain_drive
 
 RASTER_BYTES_PER_SAMPLE = 300 * 400 + 75 * 100 + 10 * 75 * 100 * 2
 """route_mask + traj_mask + heatmap of one sample on the paper grid: 0.28 MB."""
+
+
+@pytest.fixture(scope="module")
+def drives(tmp_path_factory):
+    """Two plain drives (poses only), a file of random bytes named .mcap and an empty folder."""
+    root = tmp_path_factory.mktemp("batch")
+    g1, _ = write_plain_drive(root / "g1", seed=1, length_m=200, drive=1)
+    g2, _ = write_plain_drive(root / "g2", seed=2, length_m=200, drive=2)
+    bad = root / "random-bytes.mcap"
+    bad.write_bytes(np.random.default_rng(0).bytes(5000))
+    (root / "empty-folder").mkdir()
+    return g1, bad, root / "empty-folder", g2
+
+
+def test_unopenable_recordings_fail_alone_and_are_listed_one_line_each(drives, tmp_path):
+    g1, bad, empty, g2 = drives
+    res = CliRunner().invoke(app, ["ingest", str(g1), str(bad), str(empty), str(g2), "-o", str(tmp_path)])
+    assert res.exit_code == 1
+    assert is_complete(tmp_path / f"{g1.name}.zarr") and is_complete(tmp_path / f"{g2.name}.zarr")
+    failed = [line for line in res.stderr.splitlines() if line.startswith("failed:")]
+    assert len(failed) == 2, res.stderr
+    assert "random-bytes.mcap" in failed[0] and "neither an MCAP file nor a ROS1 bag" in failed[0]
+    assert "empty-folder" in failed[1] and "not a recording" in failed[1]
+    assert res.stderr.strip().splitlines()[-1] == "error: 2 of 4 recording(s) failed (listed above); 2 ingested into " + str(
+        tmp_path
+    )
+    assert "Traceback" not in res.output
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_batch_goes_on_past_bad_recordings_and_name_clashes(drives, tmp_path, workers):
+    g1, bad, empty, g2 = drives
+    out = ingest_many([g1, bad, g1, empty, g2], tmp_path, [None] * 5, IngestOptions(), workers=workers)
+    assert [type(r) for r in out] == [IngestResult, IngestFailure, IngestFailure, IngestFailure, IngestResult]
+    assert [r.source for r in out] == [str(p) for p in (g1, bad, g1, empty, g2)]
+    assert "would both be stored as" in out[2].message and "different -o" in out[2].message
+    assert all(verify_store(r.store) == [] for r in out if isinstance(r, IngestResult))
 
 
 def _truncate(bin_path: Path) -> bytes:

@@ -292,6 +292,33 @@ class IngestFailure:
     message: str
 
 
+RECORDING_ERRORS = (TopotrajError, OSError)
+"""What fails one recording of a batch, not the batch: bad input, and files that cannot be read or written."""
+
+
+def _check_sources(sources: list[Path], options: IngestOptions) -> list[IngestFailure | None]:
+    """Per source, why it is left out of the batch (it cannot be opened, or an earlier source takes its
+    store name), or None. Opens each source, writes nothing."""
+    taken: dict[str, Path] = {}
+    out: list[IngestFailure | None] = []
+    for s in sources:
+        try:
+            name = open_recording(s, options.source_options).info.name
+        except RECORDING_ERRORS as e:
+            out.append(IngestFailure(str(s), str(e)))
+            continue
+        if name in taken:
+            out.append(
+                IngestFailure(
+                    str(s), f"{taken[name]} and {s} would both be stored as {name}.zarr; ingest them into different -o folders"
+                )
+            )
+        else:
+            taken[name] = s
+            out.append(None)
+    return out
+
+
 def _ingest_one(source, out_dir, topomap, options, sink) -> IngestResult | IngestFailure:
     """One recording; its errors come back as values so a batch goes on. ``sink(source, stage, done,
     total)`` receives progress: a callback in this process, or a queue's ``put`` wrapper in a worker."""
@@ -302,7 +329,7 @@ def _ingest_one(source, out_dir, topomap, options, sink) -> IngestResult | Inges
 
     try:
         return ingest_recording(source, out_dir, topomap, options, report)
-    except TopotrajError as e:
+    except RECORDING_ERRORS as e:
         return IngestFailure(str(source), str(e))
 
 
@@ -310,6 +337,36 @@ def _ingest_worker(args) -> IngestResult | IngestFailure:
     """Process-pool entry point: progress events go through the manager queue."""
     source, out_dir, topomap, options, queue = args
     return _ingest_one(source, out_dir, topomap, options, lambda *event: queue.put(event))
+
+
+def _ingest_in_workers(
+    jobs: list[tuple[Path, TopoMap | None]],
+    out_dir: Path,
+    options: IngestOptions,
+    workers: int,
+    progress: Callable[[str, str, int, int], None] | None,
+) -> list[IngestResult | IngestFailure]:
+    """:func:`_ingest_one` of each (source, map) in ``workers`` spawned processes, results in order."""
+    import multiprocessing as mp
+    import queue as queue_mod
+    from concurrent.futures import ProcessPoolExecutor, wait
+
+    ctx = mp.get_context("spawn")  # no inherited zarr/thread state in the workers
+    with ctx.Manager() as manager:
+        q = manager.Queue()
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = [pool.submit(_ingest_worker, (s, out_dir, m, options, q)) for s, m in jobs]
+            pending = set(futures)
+            while pending:
+                _, pending = wait(pending, timeout=0.2)
+                while True:
+                    try:
+                        event = q.get_nowait()
+                    except queue_mod.Empty:
+                        break
+                    if progress is not None:
+                        progress(*event)
+            return [f.result() for f in futures]
 
 
 def ingest_many(
@@ -322,35 +379,16 @@ def ingest_many(
 ) -> list[IngestResult | IngestFailure]:
     """Ingest recordings, ``workers`` at a time in separate processes; one result per source, in order.
 
-    ``maps`` holds one map per source (or None for unlabelled ingest). A failing recording becomes an
-    :class:`IngestFailure` and the others go on. ``progress(source, stage, done, total)`` is called
-    in this process as workers advance.
+    ``maps`` holds one map per source (or None for unlabelled ingest). A recording that cannot be
+    opened, takes the store name of an earlier one or fails becomes an :class:`IngestFailure` and the
+    others go on. ``progress(source, stage, done, total)`` is called in this process as workers
+    advance.
     """
-    names: dict[str, Path] = {}
-    for s in sources:
-        name = open_recording(s, options.source_options).info.name
-        if name in names:
-            raise StoreError(f"{names[name]} and {s} would both be stored as {name}.zarr; ingest them into different -o folders")
-        names[name] = s
-    if workers <= 1 or len(sources) <= 1:
-        return [_ingest_one(s, out_dir, m, options, progress) for s, m in zip(sources, maps)]
-    import multiprocessing as mp
-    import queue as queue_mod
-    from concurrent.futures import ProcessPoolExecutor, wait
-
-    ctx = mp.get_context("spawn")  # no inherited zarr/thread state in the workers
-    with ctx.Manager() as manager:
-        q = manager.Queue()
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = [pool.submit(_ingest_worker, (s, out_dir, m, options, q)) for s, m in zip(sources, maps)]
-            pending = set(futures)
-            while pending:
-                _, pending = wait(pending, timeout=0.2)
-                while True:
-                    try:
-                        event = q.get_nowait()
-                    except queue_mod.Empty:
-                        break
-                    if progress is not None:
-                        progress(*event)
-            return [f.result() for f in futures]
+    checked = _check_sources(sources, options)
+    todo = [i for i, r in enumerate(checked) if r is None]
+    if workers <= 1 or len(todo) <= 1:
+        done = [_ingest_one(sources[i], out_dir, maps[i], options, progress) for i in todo]
+    else:
+        done = _ingest_in_workers([(sources[i], maps[i]) for i in todo], out_dir, options, workers, progress)
+    ingested = dict(zip(todo, done))
+    return [ingested[i] if r is None else r for i, r in enumerate(checked)]
