@@ -1,9 +1,14 @@
-"""Batches of recordings: one bad recording fails alone, failed ingests leave only resumable partials, and label
-rasters are written a shard at a time."""
+"""Batches of recordings: one bad recording fails alone, failed ingests leave only resumable partials, a killed
+``--workers`` batch takes its workers with it, and label rasters are written a shard at a time."""
 
 from __future__ import annotations
 
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 import tracemalloc
 from pathlib import Path
 
@@ -113,6 +118,95 @@ def test_interrupt_while_labelling_leaves_no_partial(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         ingest_recording(drive, tmp_path / "s", load_map(clicks), progress=interrupt)
     assert list((tmp_path / "s").iterdir()) == []
+
+
+def _children(pid: int) -> list[int]:
+    """Pids whose parent is ``pid`` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    """True while ``pid`` runs (a zombie nobody reaped has ended)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+def _bev_done(part: Path) -> int:
+    try:
+        return int(zarr.open_group(str(part), mode="r").attrs.get("resume", {}).get("bev_done", 0))
+    except Exception:  # not there yet, or caught mid-write
+        return 0
+
+
+@pytest.fixture(scope="module")
+def lidar_pair(tmp_path_factory):
+    """Two LiDAR drives of ~450 keyframes each: a few seconds of BEV per worker."""
+    root = tmp_path_factory.mktemp("pair")
+    return [make_lidar_drive(root / f"r{i}", length_m=1000, seed=i, drive=9100 + i) for i in range(2)]
+
+
+BATCH = """import sys
+from pathlib import Path
+from topotraj.toolkit.ingest import IngestOptions, ingest_many, load_map
+d1, c1, d2, c2, out = sys.argv[1:]
+ingest_many([Path(d1), Path(d2)], Path(out), [load_map(c1), load_map(c2)], IngestOptions(), workers=2)
+"""
+"""``ingest_many`` with 2 workers, without the CLI's imports (torch): the same pool, a quicker start."""
+
+
+def _kill_batch(cmd: list[str], stores: list[Path], sig: signal.Signals, log: Path, bev_rows: int) -> None:
+    """Run ``cmd``; once both stores are being written and one has ``bev_rows`` of BEV, send ``sig`` to it
+    and assert that its children (the workers) end within 3 s."""
+    with open(log, "w") as f:
+        parent = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT)
+    parts = [partial_path(s) for s in stores]
+    deadline = time.monotonic() + 120
+    while not (all(p.exists() for p in parts) and max(map(_bev_done, parts)) >= bev_rows):
+        assert parent.poll() is None and time.monotonic() < deadline, log.read_text()
+        time.sleep(0.1)
+    workers = _children(parent.pid)
+    assert len(workers) >= 2
+    os.kill(parent.pid, sig)
+    deadline = time.monotonic() + 3
+    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = [w for w in workers if _alive(w)]
+    for w in left:
+        os.kill(w, signal.SIGKILL)
+    parent.wait(timeout=30)
+    assert not left, "workers outlived the killed ingest by 3 s"
+
+
+def test_sigkill_of_a_workers_ingest_ends_its_workers_and_a_rerun_completes(lidar_pair, tmp_path):
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "topotraj.cli.app", "ingest", *(str(d) for d, _ in lidar_pair), "-o", str(out)]
+    cmd += ["--workers", "2", *(a for _, c in lidar_pair for a in ("--map", str(c)))]
+    stores = [out / f"{d.name}.zarr" for d, _ in lidar_pair]
+    _kill_batch(cmd, stores, signal.SIGKILL, tmp_path / "log", bev_rows=64)  # one resumable partial
+    assert all(partial_path(s).exists() for s in stores)
+    rerun = ingest_many([d for d, _ in lidar_pair], out, [load_map(c) for _, c in lidar_pair], IngestOptions())
+    assert all(isinstance(r, IngestResult) for r in rerun), rerun
+    assert max(r.stats.get("resumed_at_keyframe", 0) for r in rerun) >= 64  # not lost to an orphan's lock or writes
+    assert all(verify_store(s) == [] for s in stores)  # what topotraj inspect --verify reports
+    assert not any(partial_path(s).exists() for s in stores)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=lambda s: s.name)
+def test_sigterm_or_sigint_of_a_workers_batch_ends_its_workers(lidar_pair, tmp_path, sig):
+    (d1, c1), (d2, c2) = lidar_pair
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-c", BATCH, str(d1), str(c1), str(d2), str(c2), str(out)]
+    _kill_batch(cmd, [out / f"{d1.name}.zarr", out / f"{d2.name}.zarr"], sig, tmp_path / "log", bev_rows=0)
 
 
 def reference_rasters(labels, grid, params) -> dict[str, np.ndarray]:

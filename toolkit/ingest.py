@@ -7,7 +7,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-from concurrent.futures import ThreadPoolExecutor
+import multiprocessing as mp
+import os
+import queue as queue_mod
+import threading
+import time
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, cast
@@ -333,10 +338,44 @@ def _ingest_one(source, out_dir, topomap, options, sink) -> IngestResult | Inges
         return IngestFailure(str(source), str(e))
 
 
+PARENT_POLL_S = 0.2
+"""How often a worker checks that the batch that started it is still alive."""
+
+_worker_events: Any = None
+"""In a worker process: the queue its progress events go to (set by :func:`_worker_init`)."""
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """End this worker as soon as ``parent_pid`` is no longer its parent: the batch was killed (even by
+    SIGKILL, which runs no handler), and an orphan must not go on writing. Its store stays a partial
+    that the next run resumes or discards, as after any kill."""
+    while os.getppid() == parent_pid:
+        time.sleep(PARENT_POLL_S)
+    os._exit(1)
+
+
+def _worker_init(parent_pid: int, events: Any) -> None:
+    """Process-pool initializer: keep the progress queue and watch the parent from a daemon thread."""
+    global _worker_events
+    _worker_events = events
+    threading.Thread(target=_exit_with_parent, args=(parent_pid,), name="parent-watch", daemon=True).start()
+
+
 def _ingest_worker(args) -> IngestResult | IngestFailure:
-    """Process-pool entry point: progress events go through the manager queue."""
-    source, out_dir, topomap, options, queue = args
-    return _ingest_one(source, out_dir, topomap, options, lambda *event: queue.put(event))
+    """Process-pool entry point: progress events go through the queue :func:`_worker_init` kept."""
+    source, out_dir, topomap, options = args
+    return _ingest_one(source, out_dir, topomap, options, lambda *event: _worker_events.put(event))
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Cancel the recordings not started and end the running workers now (an interrupted batch must not
+    wait for them); what they wrote stays a partial store that the next run resumes or discards."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # no public API before Python 3.14
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        p.join()
+    pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _ingest_in_workers(
@@ -346,27 +385,33 @@ def _ingest_in_workers(
     workers: int,
     progress: Callable[[str, str, int, int], None] | None,
 ) -> list[IngestResult | IngestFailure]:
-    """:func:`_ingest_one` of each (source, map) in ``workers`` spawned processes, results in order."""
-    import multiprocessing as mp
-    import queue as queue_mod
-    from concurrent.futures import ProcessPoolExecutor, wait
-
+    """:func:`_ingest_one` of each (source, map) in ``workers`` spawned processes, results in order. An
+    exception here (Ctrl-C) ends the workers before it propagates; a killed parent ends them too."""
     ctx = mp.get_context("spawn")  # no inherited zarr/thread state in the workers
-    with ctx.Manager() as manager:
-        q = manager.Queue()
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = [pool.submit(_ingest_worker, (s, out_dir, m, options, q)) for s, m in jobs]
-            pending = set(futures)
-            while pending:
-                _, pending = wait(pending, timeout=0.2)
-                while True:
-                    try:
-                        event = q.get_nowait()
-                    except queue_mod.Empty:
-                        break
-                    if progress is not None:
-                        progress(*event)
-            return [f.result() for f in futures]
+    events = ctx.Queue()
+
+    def drain() -> None:
+        while True:
+            try:
+                event = events.get_nowait()
+            except queue_mod.Empty:
+                return
+            if progress is not None:
+                progress(*event)
+
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(), events))
+    try:
+        futures = [pool.submit(_ingest_worker, (s, out_dir, m, options)) for s, m in jobs]
+        pending = set(futures)
+        while pending:
+            _, pending = wait(pending, timeout=0.2)
+            drain()
+        results = [f.result() for f in futures]
+    except BaseException:
+        _stop_workers(pool)
+        raise
+    pool.shutdown(wait=True)
+    return results
 
 
 def ingest_many(
@@ -382,7 +427,7 @@ def ingest_many(
     ``maps`` holds one map per source (or None for unlabelled ingest). A recording that cannot be
     opened, takes the store name of an earlier one or fails becomes an :class:`IngestFailure` and the
     others go on. ``progress(source, stage, done, total)`` is called in this process as workers
-    advance.
+    advance. Interrupting or killing this process ends its workers.
     """
     checked = _check_sources(sources, options)
     todo = [i for i, r in enumerate(checked) if r is None]
