@@ -7,7 +7,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-from concurrent.futures import ThreadPoolExecutor
+import multiprocessing as mp
+import os
+import queue as queue_mod
+import threading
+import time
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, cast
@@ -19,7 +24,7 @@ from .bev import quantize, rasterize
 from .errors import SourceError, StoreError, TopotrajError
 from .grid import PAPER_GRID, BevGrid
 from .labels.keyframes import select_keyframes
-from .labels.labelling import keyframe_arrays, label_track
+from .labels.labelling import keyframe_arrays, label_track, write_labels
 from .labels.samples import LabelParams
 from .maps.io import load_map, map_attrs  # noqa: F401  (load_map: also part of this module's API)
 from .maps.topomap import TopoMap
@@ -29,6 +34,7 @@ from .shards.store import (
     array_for_write,
     begin_store,
     create_array,
+    discard_partial,
     finish_store,
     is_complete,
     partial_path,
@@ -174,20 +180,45 @@ def _resume_key(source_path: Path, options: IngestOptions, topomap: TopoMap | No
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
+def _partial_attrs(part: Path) -> dict[str, Any]:
+    """The attributes of the partial store ``part`` (JSON written by ingest or label); {} when it is
+    missing or unreadable."""
+    if not (part / "zarr.json").is_file():
+        return {}
+    try:
+        return dict(zarr.open_group(str(part), mode="r").attrs)
+    except Exception:
+        return {}
+
+
+def _resume_info(attrs: dict[str, Any]) -> dict[str, Any]:
+    """The ``resume`` record of a partial store: {key, bev_done}; {} when there is none (a partial left
+    by ``topotraj label`` or a finished one has ``resume: null``)."""
+    resume = attrs.get("resume") or {}
+    return resume if isinstance(resume, dict) else {}
+
+
 def _open_resumable(final: Path, key: str):
     """(group, BEV rows already written) of a partial store started with the same ``key``, or None."""
     part = partial_path(final)
-    if not (part / "zarr.json").is_file():
+    resume = _resume_info(_partial_attrs(part))
+    if resume.get("key") != key:
         return None
     try:
         g = zarr.open_group(str(part), mode="r+")
     except Exception:
         return None
-    attrs: dict[str, Any] = dict(g.attrs)  # JSON written by ingest
-    resume = attrs.get("resume") or {}  # a partial left by ``topotraj label`` has ``resume: null``
-    if not isinstance(resume, dict) or resume.get("key") != key:
-        return None
     return g, int(resume.get("bev_done", 0))
+
+
+def _settle_partial(final: Path) -> int:
+    """After an ingest into ``final`` failed or was interrupted: keep its partial store when a rerun can
+    use it (BEV rows to resume from, or a finished store whose rename was cut off), else remove it.
+    Returns the BEV rows kept (0: nothing was kept)."""
+    done = int(_resume_info(_partial_attrs(partial_path(final))).get("bev_done", 0))
+    if done == 0:
+        discard_partial(final)
+    return done
 
 
 def write_bev(group, rec, scan_index: np.ndarray, start: int, options: IngestOptions, progress: Progress | None) -> None:
@@ -238,8 +269,10 @@ def ingest_recording(
     given) and write its store.
 
     A complete store of the same name is skipped unless ``options.overwrite``. The store is built
-    under a temporary name; a killed run leaves that partial store behind and the next run with the
-    same inputs resumes its BEV where it stopped, then renames it into place.
+    under a temporary name; a run that fails or is interrupted after rasterising BEV shards leaves that
+    partial store behind (and says so in its error), and the next run with the same inputs resumes its
+    BEV where it stopped, then renames it into place. A partial with nothing to resume is removed (a
+    SIGKILL leaves it, and the next run discards or resumes it).
     """
     options = options or IngestOptions()
     source_path = Path(source_path)
@@ -265,29 +298,38 @@ def ingest_recording(
             arrays.update(scan_arrays(track, keyframes, scans, rec.scan_times_ns()))
             has_scan = arrays["keyframes/scan_index"] >= 0
             _count_without_scan(has_scan, stats, rec.info.notes)
+        labels = None
         if topomap is not None:
-            label_arr, label_stats = label_track(
-                track, topomap, options.labels, options.grid, str(source_path), progress, keyframe_ok=has_scan
-            )
-            arrays.update(label_arr)
-            stats.update(label_stats)
+            labels = label_track(track, topomap, options.labels, str(source_path), keyframe_ok=has_scan)
+            stats.update(labels.stats)
         key = _resume_key(source_path, options, topomap)
-        resumed = _open_resumable(final, key) if lidar else None
-        if resumed is not None:
-            group, bev_done = resumed
-            stats["resumed_at_keyframe"] = bev_done
-        else:
-            group, bev_done = begin_store(final, overwrite=True), 0
-            specs = layout.specs_by_name(options.grid, options.labels)
-            write_arrays(group, specs, arrays)
+        try:
+            resumed = _open_resumable(final, key) if lidar else None
+            if resumed is not None:
+                group, bev_done = resumed
+                stats["resumed_at_keyframe"] = bev_done
+            else:
+                group, bev_done = begin_store(final, overwrite=True), 0
+                specs = layout.specs_by_name(options.grid, options.labels)
+                write_arrays(group, specs, arrays)
+                if labels is not None:
+                    write_labels(group, specs, labels, options.grid, options.labels, progress)
+                if lidar:
+                    create_array(group, specs["bev"], len(keyframes))
+                group.attrs["resume"] = {"key": key, "bev_done": 0}  # from here on a rerun resumes
             if lidar:
-                create_array(group, specs["bev"], len(keyframes))
-            group.attrs["resume"] = {"key": key, "bev_done": 0}
-        if lidar:
-            write_bev(group, rec, arrays["keyframes/scan_index"], bev_done, options, progress)
-        attrs = _stores_attrs(track, rec.info, options, topomap, stats, source_path)
-        attrs["resume"] = None
-        finish_store(group, final, attrs)
+                write_bev(group, rec, arrays["keyframes/scan_index"], bev_done, options, progress)
+            attrs = _stores_attrs(track, rec.info, options, topomap, stats, source_path)
+            attrs["resume"] = None
+            finish_store(group, final, attrs)
+        except BaseException as e:
+            kept = _settle_partial(final)
+            if kept and isinstance(e, TopotrajError):
+                e.args = (
+                    f"{e}; the {kept} keyframes of BEV rasterised so far are kept in {partial_path(final).name}, "
+                    "and rerunning the same ingest resumes there",
+                )
+            raise
         return IngestResult(str(source_path), final, int(stats.get("samples", 0)), False, stats)
 
 
@@ -303,6 +345,33 @@ class IngestFailure:
     message: str
 
 
+RECORDING_ERRORS = (TopotrajError, OSError)
+"""What fails one recording of a batch, not the batch: bad input, and files that cannot be read or written."""
+
+
+def _check_sources(sources: list[Path], options: IngestOptions) -> list[IngestFailure | None]:
+    """Per source, why it is left out of the batch (it cannot be opened, or an earlier source takes its
+    store name), or None. Opens each source, writes nothing."""
+    taken: dict[str, Path] = {}
+    out: list[IngestFailure | None] = []
+    for s in sources:
+        try:
+            name = open_recording(s, options.source_options).info.name
+        except RECORDING_ERRORS as e:
+            out.append(IngestFailure(str(s), str(e)))
+            continue
+        if name in taken:
+            out.append(
+                IngestFailure(
+                    str(s), f"{taken[name]} and {s} would both be stored as {name}.zarr; ingest them into different -o folders"
+                )
+            )
+        else:
+            taken[name] = s
+            out.append(None)
+    return out
+
+
 def _ingest_one(source, out_dir, topomap, options, sink) -> IngestResult | IngestFailure:
     """One recording; its errors come back as values so a batch goes on. ``sink(source, stage, done,
     total)`` receives progress: a callback in this process, or a queue's ``put`` wrapper in a worker."""
@@ -313,14 +382,84 @@ def _ingest_one(source, out_dir, topomap, options, sink) -> IngestResult | Inges
 
     try:
         return ingest_recording(source, out_dir, topomap, options, report)
-    except TopotrajError as e:
+    except RECORDING_ERRORS as e:
         return IngestFailure(str(source), str(e))
 
 
+PARENT_POLL_S = 0.2
+"""How often a worker checks that the batch that started it is still alive."""
+
+_worker_events: Any = None
+"""In a worker process: the queue its progress events go to (set by :func:`_worker_init`)."""
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """End this worker as soon as ``parent_pid`` is no longer its parent: the batch was killed (even by
+    SIGKILL, which runs no handler), and an orphan must not go on writing. Its store stays a partial
+    that the next run resumes or discards, as after any kill."""
+    while os.getppid() == parent_pid:
+        time.sleep(PARENT_POLL_S)
+    os._exit(1)
+
+
+def _worker_init(parent_pid: int, events: Any) -> None:
+    """Process-pool initializer: keep the progress queue and watch the parent from a daemon thread."""
+    global _worker_events
+    _worker_events = events
+    threading.Thread(target=_exit_with_parent, args=(parent_pid,), name="parent-watch", daemon=True).start()
+
+
 def _ingest_worker(args) -> IngestResult | IngestFailure:
-    """Process-pool entry point: progress events go through the manager queue."""
-    source, out_dir, topomap, options, queue = args
-    return _ingest_one(source, out_dir, topomap, options, lambda *event: queue.put(event))
+    """Process-pool entry point: progress events go through the queue :func:`_worker_init` kept."""
+    source, out_dir, topomap, options = args
+    return _ingest_one(source, out_dir, topomap, options, lambda *event: _worker_events.put(event))
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Cancel the recordings not started and end the running workers now (an interrupted batch must not
+    wait for them); what they wrote stays a partial store that the next run resumes or discards."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # no public API before Python 3.14
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        p.join()
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _ingest_in_workers(
+    jobs: list[tuple[Path, TopoMap | None]],
+    out_dir: Path,
+    options: IngestOptions,
+    workers: int,
+    progress: Callable[[str, str, int, int], None] | None,
+) -> list[IngestResult | IngestFailure]:
+    """:func:`_ingest_one` of each (source, map) in ``workers`` spawned processes, results in order. An
+    exception here (Ctrl-C) ends the workers before it propagates; a killed parent ends them too."""
+    ctx = mp.get_context("spawn")  # no inherited zarr/thread state in the workers
+    events = ctx.Queue()
+
+    def drain() -> None:
+        while True:
+            try:
+                event = events.get_nowait()
+            except queue_mod.Empty:
+                return
+            if progress is not None:
+                progress(*event)
+
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(), events))
+    try:
+        futures = [pool.submit(_ingest_worker, (s, out_dir, m, options)) for s, m in jobs]
+        pending = set(futures)
+        while pending:
+            _, pending = wait(pending, timeout=0.2)
+            drain()
+        results = [f.result() for f in futures]
+    except BaseException:
+        _stop_workers(pool)
+        raise
+    pool.shutdown(wait=True)
+    return results
 
 
 def ingest_many(
@@ -333,35 +472,16 @@ def ingest_many(
 ) -> list[IngestResult | IngestFailure]:
     """Ingest recordings, ``workers`` at a time in separate processes; one result per source, in order.
 
-    ``maps`` holds one map per source (or None for unlabelled ingest). A failing recording becomes an
-    :class:`IngestFailure` and the others go on. ``progress(source, stage, done, total)`` is called
-    in this process as workers advance.
+    ``maps`` holds one map per source (or None for unlabelled ingest). A recording that cannot be
+    opened, takes the store name of an earlier one or fails becomes an :class:`IngestFailure` and the
+    others go on. ``progress(source, stage, done, total)`` is called in this process as workers
+    advance. Interrupting or killing this process ends its workers.
     """
-    names: dict[str, Path] = {}
-    for s in sources:
-        name = open_recording(s, options.source_options).info.name
-        if name in names:
-            raise StoreError(f"{names[name]} and {s} would both be stored as {name}.zarr; ingest them into different -o folders")
-        names[name] = s
-    if workers <= 1 or len(sources) <= 1:
-        return [_ingest_one(s, out_dir, m, options, progress) for s, m in zip(sources, maps)]
-    import multiprocessing as mp
-    import queue as queue_mod
-    from concurrent.futures import ProcessPoolExecutor, wait
-
-    ctx = mp.get_context("spawn")  # no inherited zarr/thread state in the workers
-    with ctx.Manager() as manager:
-        q = manager.Queue()
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = [pool.submit(_ingest_worker, (s, out_dir, m, options, q)) for s, m in zip(sources, maps)]
-            pending = set(futures)
-            while pending:
-                _, pending = wait(pending, timeout=0.2)
-                while True:
-                    try:
-                        event = q.get_nowait()
-                    except queue_mod.Empty:
-                        break
-                    if progress is not None:
-                        progress(*event)
-            return [f.result() for f in futures]
+    checked = _check_sources(sources, options)
+    todo = [i for i, r in enumerate(checked) if r is None]
+    if workers <= 1 or len(todo) <= 1:
+        done = [_ingest_one(sources[i], out_dir, maps[i], options, progress) for i in todo]
+    else:
+        done = _ingest_in_workers([(sources[i], maps[i]) for i in todo], out_dir, options, workers, progress)
+    ingested = dict(zip(todo, done))
+    return [ingested[i] if r is None else r for i, r in enumerate(checked)]

@@ -10,13 +10,13 @@ import numpy as np
 from .errors import StoreError
 from .grid import BevGrid
 from .labels.keyframes import select_keyframes
-from .labels.labelling import keyframe_arrays, label_track
+from .labels.labelling import keyframe_arrays, label_track, write_labels
 from .labels.samples import LabelParams
 from .maps.io import map_attrs
 from .maps.topomap import TopoMap
 from .progress import Progress
 from .shards import layout
-from .shards.store import ShardStore, clone_store_for_rewrite, finish_store, store_lock, write_arrays
+from .shards.store import ShardStore, clone_store_for_rewrite, discard_partial, finish_store, store_lock, write_arrays
 from .track import PoseTrack
 
 
@@ -75,17 +75,22 @@ def _relabel_locked(
                 "LiDAR BEV; rerun topotraj ingest --overwrite with that spacing instead"
             )
     has_scan = store.read("keyframes/scan_index") >= 0 if store.has_bev else None  # keyframes without a scan are no sample
-    arrays, label_stats = label_track(track, topomap, params, grid, str(path), progress, keyframe_ok=has_scan)
+    labels = label_track(track, topomap, params, str(path), keyframe_ok=has_scan)
     keep = [n for n in store.names() if n not in layout.LABEL_ARRAYS and not n.startswith("keyframes/")]
     if store.has_bev:
         keep += [n for n in store.names() if n.startswith("keyframes/")]
-    else:
-        arrays.update(keyframe_arrays(track, keyframes))
+    specs = layout.specs_by_name(grid, params)
     group = clone_store_for_rewrite(path, keep)
-    write_arrays(group, layout.specs_by_name(grid, params), arrays)
-    attrs = dict(store.attrs)
-    stats = dict(attrs.get("stats", {}))
-    stats.update(label_stats)
-    attrs.update(label_params=params.to_dict(), labelled=True, stats=stats, map=map_attrs(topomap))
-    finish_store(group, path, attrs)
-    return int(label_stats["samples"])
+    try:
+        if not store.has_bev:
+            write_arrays(group, specs, keyframe_arrays(track, keyframes))
+        write_labels(group, specs, labels, grid, params, progress)
+        attrs = dict(store.attrs)
+        stats = dict(attrs.get("stats", {}))
+        stats.update(labels.stats)
+        attrs.update(label_params=params.to_dict(), labelled=True, stats=stats, map=map_attrs(topomap))
+        finish_store(group, path, attrs)
+    except BaseException:
+        discard_partial(path)  # nothing in it to resume; the store at ``path`` is unchanged
+        raise
+    return int(labels.stats["samples"])

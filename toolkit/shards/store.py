@@ -20,6 +20,7 @@ from typing import Any, Iterable, Iterator
 import numpy as np
 import zarr
 from zarr.codecs import BloscCodec, Crc32cCodec
+from zarr.core.array_spec import ArrayConfig
 
 from ..errors import StoreError, reason
 from .layout import PARTIAL_SUFFIX, SCHEMA_NAME, SCHEMA_VERSION, STORE_SUFFIX, ArraySpec, chunking
@@ -27,7 +28,7 @@ from .verify import INTEGRITY, layout_problems, missing_chunks
 
 LOCK_SUFFIX = ".lock"
 
-WRITE_CONFIG: dict[str, Any] = {"write_empty_chunks": True}
+WRITE_CONFIG = ArrayConfig(order="C", write_empty_chunks=True)
 """Array config of every write: empty chunks are stored too, so a missing chunk always means a lost file."""
 
 
@@ -141,6 +142,14 @@ def _partial_is_finished(part: Path) -> bool:
         return bool(zarr.open_group(str(part), mode="r").attrs.get("complete", False))
     except Exception:
         return False
+
+
+def discard_partial(final: Path) -> None:
+    """Remove the partial store of ``final`` that a failed or interrupted write left, unless it is
+    finished (then :func:`recover_store` completes the swap instead)."""
+    part = partial_path(Path(final))
+    if part.exists() and not _partial_is_finished(part):
+        shutil.rmtree(part, ignore_errors=True)
 
 
 def recover_store(final: Path) -> str | None:
