@@ -1,0 +1,51 @@
+"""bench/results.py: the tables of docs/results.md come from eval reports, number for number."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from topotraj.cli.app import app
+from topotraj.toolkit.ingest import IngestOptions, ingest_recording, load_map
+from topotraj.toolkit.synth.plain_drive import write_plain_drive
+
+BENCH = Path(__file__).resolve().parents[1] / "bench" / "results.py"
+
+
+def _results_module():
+    spec = importlib.util.spec_from_file_location("bench_results", BENCH)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_tables_hold_the_reports_numbers_and_say_what_is_missing(tmp_path):
+    results = _results_module()
+    drive, clicks = write_plain_drive(tmp_path / "rec", seed=4, length_m=300)
+    ingest_recording(drive, tmp_path / "s", load_map(clicks), IngestOptions(lidar=False))
+    out = tmp_path / "repro"
+    for name, perturb in (("kitti-10-paper", "0"), ("kitti-10-offsets", "0,1,2,3")):
+        args = ["eval", "--model", "const-vel", "--model", "route", "--data", str(tmp_path / "s"), "--perturb", perturb]
+        result = CliRunner().invoke(app, [*args, "--repeats", "2", "--report", str(out / "eval" / f"{name}.json")])
+        assert result.exit_code == 0, result.stderr
+    doc = tmp_path / "results.md"
+    doc.write_text("# Results\n\nprose kept\n\n<!-- tables:begin -->\nstale\n<!-- tables:end -->\n\nafter\n")
+    text = results.tables(out)
+    report = json.loads((out / "eval" / "kitti-10-paper.json").read_text())
+    fde = {r["model"]: r["perturbation"][0]["mean"]["FDE"] for r in report["reports"]}
+    k10 = text[text.index("**KITTI-10** (") : text.index("#### The same")]
+    assert f"| constant velocity & yaw | {fde['const-vel']:.2f} |" in k10
+    assert f"| route (follow the map) | {fde['route']:.2f} |" in k10
+    assert "| full model | no report yet |" in k10 and "| MTP | no report yet | | | | | | | not trained yet |" in k10
+    assert "| *paper: full model* | *0.61* | *0.25* |" in k10
+    assert "**KITTI-08** (— samples" in text  # no report: no numbers
+    # the block is replaced in place, the prose around it kept
+    sys.argv = ["results.py", "--out", str(out), "--doc", str(doc)]
+    results.main()
+    written = doc.read_text()
+    assert written.startswith("# Results\n\nprose kept\n") and written.endswith("\n\nafter\n") and "stale" not in written
