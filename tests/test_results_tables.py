@@ -24,7 +24,7 @@ def _results_module():
     return mod
 
 
-def test_tables_hold_the_reports_numbers_and_say_what_is_missing(tmp_path):
+def test_tables_hold_the_reports_numbers_and_say_what_is_missing(tmp_path, monkeypatch):
     results = _results_module()
     drive, clicks = write_plain_drive(tmp_path / "rec", seed=4, length_m=300)
     ingest_recording(drive, tmp_path / "s", load_map(clicks), IngestOptions(lidar=False))
@@ -45,7 +45,7 @@ def test_tables_hold_the_reports_numbers_and_say_what_is_missing(tmp_path):
     assert "| *paper: full model* | *0.61* | *0.25* |" in k10
     assert "**KITTI-08** (— samples" in text  # no report: no numbers
     # the block is replaced in place, the prose around it kept
-    sys.argv = ["results.py", "--out", str(out), "--doc", str(doc)]
+    monkeypatch.setattr(sys, "argv", ["results.py", "--out", str(out), "--doc", str(doc)])
     results.main()
     written = doc.read_text()
     assert written.startswith("# Results\n\nprose kept\n") and written.endswith("\n\nafter\n") and "stale" not in written
