@@ -10,14 +10,13 @@ from __future__ import annotations
 import shutil
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.table import Table
 
 from topotraj.models.config import load_config
 from topotraj.models.nonlearned import NONLEARNED
-from topotraj.models.predictor import NamedPredictor, open_predictor
-from topotraj.models.training.run import TrainRequest
 from topotraj.toolkit.eval.evaluate import EvalConfig, find_eval_stores
 from topotraj.toolkit.eval.pictures import PicturedModel, write_pictures
 from topotraj.toolkit.eval.plots import offset_plot
@@ -32,6 +31,9 @@ from ._common import console, positive, user_errors
 from .evaluate import comparison_table, run_eval, short_names
 from .progress import stage_bars
 from .train import train_with_bars
+
+if TYPE_CHECKING:  # torch is imported by the commands that need it, not by every topotraj start
+    from topotraj.models.predictor import NamedPredictor
 
 DEMO_SETTINGS = ("model.past_channel=true",)
 """What the demo changes in the lite profile: the past keyframes as a fifth input channel. On one
@@ -66,6 +68,9 @@ def demo_command(
 ) -> None:
     """Synthesise a training and a test drive with their clicked maps, build-map → ingest → train lite →
     eval against const-vel and route (route offsets 0 and 1 m) → reports, pictures, plot and MCAP."""
+    from topotraj.models.predictor import open_predictor
+    from topotraj.models.training.run import TrainRequest
+
     started = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     console.rule("[bold]topotraj demo")

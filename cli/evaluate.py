@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import List, Optional, cast
+from typing import TYPE_CHECKING, List, Optional, cast
 
 import typer
 from rich.table import Table
 
 from topotraj.models.nonlearned import NONLEARNED
-from topotraj.models.predictor import NamedPredictor, open_predictor
 from topotraj.toolkit.eval.evaluate import (
     EvalConfig,
     PerturbMode,
@@ -27,6 +26,10 @@ from topotraj.toolkit.shards.store import ShardStore
 
 from ._common import console, fail, user_errors
 from .progress import make_progress
+
+if TYPE_CHECKING:  # torch is imported by the commands that need it, not by every topotraj start
+    from topotraj.models.predictor import NamedPredictor
+
 
 MAX_OFFSET_M = 50.0
 """Largest route offset accepted: the BEV spans ±32 m sideways, so a larger shift puts the route off the grid."""
@@ -141,6 +144,8 @@ def eval_command(
     batch_size: int = typer.Option(64, "--batch-size", min=1, help="For trained models: samples per inference batch."),
 ) -> None:
     """Evaluate predictors on labelled stores and print a table per recording and overall."""
+    from topotraj.models.predictor import open_predictor
+
     if metric not in ("paper", "aligned"):
         fail(f"--metric must be paper or aligned (got {metric!r})")
     if perturb_mode not in ("lateral", "perpendicular"):

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 import typer
 
 from topotraj.models.nonlearned import NONLEARNED
-from topotraj.models.predictor import NamedPredictor, open_predictor
 from topotraj.toolkit.errors import StoreError
 from topotraj.toolkit.ingest import IngestOptions, ingest_recording
 from topotraj.toolkit.maps.io import load_map
@@ -19,6 +18,9 @@ from topotraj.toolkit.sources import SourceOptions
 
 from ._common import console, fail, user_errors
 from .progress import make_progress, stage_bars
+
+if TYPE_CHECKING:  # torch is imported by the commands that need it, not by every topotraj start
+    from topotraj.models.predictor import NamedPredictor
 
 
 @user_errors
@@ -44,6 +46,8 @@ def predict_command(
     batch_size: int = typer.Option(64, "--batch-size", min=1, help="Keyframes per inference batch."),
 ) -> None:
     """Predict the path ahead at every keyframe, also the last ones that have no future yet."""
+    from topotraj.models.predictor import open_predictor
+
     if out.suffix not in FORMATS:
         fail(f"-o {out}: predictions are written as {', '.join(FORMATS)}; pick one of these suffixes")
     if with_lidar and export_mcap is None:

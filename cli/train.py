@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import List, Optional
+from typing import TYPE_CHECKING, List, Optional
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from topotraj.models.config import MODEL_NAMES, PROFILES, load_config
-from topotraj.models.training.run import TrainRequest, TrainResult, train
 
 from ._common import console, err_console, user_errors
+
+if TYPE_CHECKING:  # torch is imported by the commands that need it, not by every topotraj start
+    from topotraj.models.training.run import TrainRequest, TrainResult
 
 
 @user_errors
@@ -38,6 +40,8 @@ def train_command(
     device: str = typer.Option("cpu", "--device", help="cpu | cuda (| cuda:N)."),
 ) -> None:
     """Train a model on labelled LiDAR stores; every epoch writes checkpoints/last.pt (and best.pt)."""
+    from topotraj.models.training.run import TrainRequest
+
     sets = list(overrides or [])
     if model:
         sets.append(f"model.name={model}")
@@ -52,6 +56,8 @@ def train_command(
 
 def train_with_bars(req: TrainRequest) -> TrainResult:
     """``train(req)`` with a progress bar per epoch and a line per finished epoch (rank 0 only)."""
+    from topotraj.models.training.run import train
+
     cfg, out = req.cfg, req.out
     main = int(os.environ.get("RANK", "0")) == 0
     bars = Progress(
