@@ -182,7 +182,7 @@ def table_rural(reports: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
         if level is not None:
             lines.append(f"| {NAMES[model]} | " + " | ".join(fmt(level[0][k]) for k in ("FDE", "minADE_1", "HitRate_1")) + " |")
     if len(lines) == 2:
-        lines.append("| (the rural benchmark has not run yet) | | | |")
+        lines.append("| (no rural report yet) | | | |")
     f, a, h = PAPER_FULL["rural"]
     return lines + [f"| *paper: full model (their rural set)* | *{f:.2f}* | *{a:.2f}* | *{h:.2f}* |", ""]
 
