@@ -10,14 +10,18 @@
 #   ONLY=eval bench/reproduce.sh            # evaluate the checkpoints there are now (also runs in progress) and
 #                                           # write the tables; no training
 #   RURAL=0 bench/reproduce.sh              # kitti-sim only
+#
+# bash reads a script while it runs it: to edit this file during a run, run a copy of it instead,
+#   cp bench/reproduce.sh /tmp/r.sh && REPO=$PWD bash /tmp/r.sh
+# `cnn` is the plain CNN regressor every learned model is measured against: MTP with one mode.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "${REPO:-$(dirname "$0")/..}"
 OUT=${OUT:-reproduce}
 SHARED=${SHARED:-../shared/data}
 EPOCHS=${EPOCHS:-40}
 CONFIG=${CONFIG:-lite}
-MODELS=${MODELS:-"topotraj mtp multipath covernet heatmap-only topotraj-t0 topotraj-t1 topotraj-t2 topotraj-t3"}
-RURAL_MODELS=${RURAL_MODELS:-"topotraj mtp multipath covernet"}
+MODELS=${MODELS:-"topotraj cnn mtp multipath covernet heatmap-only topotraj-t0 topotraj-t1 topotraj-t2 topotraj-t3"}
+RURAL_MODELS=${RURAL_MODELS:-"topotraj cnn mtp multipath covernet"}
 ONLY=${ONLY:-all}
 RURAL=${RURAL:-1}
 T="nice -n ${NICE:-0} .venv/bin/topotraj"
@@ -29,11 +33,12 @@ step() { echo "== $(date -u +%FT%TZ) $*" | tee -a "$OUT/steps.log"; }
 
 # train MODEL DATA RUN: one model, resumable; a finished run has RUN/done
 train() {
-  local model=$1 data=$2 run=$3 resume=""
+  local model=$1 data=$2 run=$3 resume="" zoo=("--model" "$1")
   if [ -f "$run/done" ]; then return; fi
   [ -f "$run/checkpoints/last.pt" ] && resume="--resume"
+  [ "$model" = cnn ] && zoo=(--model mtp --set model.modes=1)
   step "train $model on $data ($CONFIG, $EPOCHS epochs) $resume"
-  ( time $T train --data "$data" --out "$run" --model "$model" --config "$CONFIG" --epochs "$EPOCHS" --seed 0 $resume ) \
+  ( time $T train --data "$data" --out "$run" "${zoo[@]}" --config "$CONFIG" --epochs "$EPOCHS" --seed 0 $resume ) \
     2>&1 | tee -a "$OUT/train-$(basename "$(dirname "$run")")-$model.log" | grep -E "^epoch|^done|^real"
   touch "$run/done"
 }

@@ -20,11 +20,12 @@ from pathlib import Path
 from typing import Any
 
 SEQUENCES = ("08", "09", "10")
-TABLE_A = ("const-vel", "route", "covernet", "mtp", "multipath", "topotraj")
+TABLE_A = ("const-vel", "route", "cnn", "covernet", "mtp", "multipath", "topotraj")
 TABLE_C = ("heatmap-only", "topotraj-t0", "topotraj-t1", "topotraj-t2", "topotraj-t3", "topotraj")
 NAMES = {
     "const-vel": "constant velocity & yaw",
     "route": "route (follow the map)",
+    "cnn": "plain CNN regressor (MTP, 1 mode)",
     "covernet": "CoverNet",
     "mtp": "MTP",
     "multipath": "MultiPath",
@@ -50,12 +51,13 @@ BEGIN, END = "<!-- tables:begin -->", "<!-- tables:end -->"
 
 
 def load_reports(path: Path) -> dict[str, dict[str, Any]]:
-    """model name → its eval report, from a comparison report (or a single report) at ``path``; {} if absent."""
+    """Row name → its eval report, from a comparison report (or a single report) at ``path``; {} if absent.
+    A trained model's row is its run folder's name (``runs/cnn`` is an ``mtp`` with one mode), a baseline's its name."""
     if not path.is_file():
         return {}
     doc = json.loads(path.read_text())
     reports = doc["reports"] if doc.get("kind") == "topotraj-eval-comparison" else [doc]
-    return {r["model"]: r for r in reports}
+    return {Path(r["model_run"]["run_dir"]).name if r.get("model_run") else r["model"]: r for r in reports}
 
 
 def at_offset(report: dict[str, Any], offset: float) -> tuple[dict[str, float], dict[str, float]] | None:
