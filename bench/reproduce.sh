@@ -76,8 +76,9 @@ if [ "$ONLY" != eval ]; then
 fi
 
 # 4. evaluate on KITTI-08/09/10. Tables A and C: every model and both baselines at route offset 0, both metric
-#    variants. Table B: the full model at offsets 0-3 m, 3 repeats (with the offset plot). Pictures: the full model
-#    and the baselines on the worst and on random samples of each sequence.
+#    variants. Table B: the full model at offsets 0-3 m, 3 repeats (with the offset plot), and at 0-20 m split into
+#    straight and turning samples (bench/route_reliance.py). Pictures: the full model and the baselines on the worst
+#    and on random samples of each sequence.
 args=$(models "$OUT/runs")
 full="$OUT/runs/topotraj/checkpoints/last.pt"
 for seq in 08 09 10; do
@@ -91,6 +92,11 @@ for seq in 08 09 10; do
     step "eval KITTI-$seq (route offsets 0-3 m)"
     $T eval --model "$full" --model const-vel --model route --data "$OUT/test$seq" --perturb 0,1,2,3 --repeats 3 \
       --report "$OUT/eval/kitti-$seq-offsets.json"
+    step "eval KITTI-$seq (route offsets 0-20 m: what the model takes from the route, straight vs turning)"
+    $T eval --model "$full" --model route --data "$OUT/test$seq" --perturb 0,5,10,20 --repeats 3 \
+      --report "$OUT/eval/kitti-$seq-far.json" > /dev/null
+    .venv/bin/python bench/route_reliance.py --csv "$OUT/eval/kitti-$seq-far.csv" --data "$OUT/test$seq" \
+      | tee "$OUT/eval/route-reliance-$seq.md"
     for select in worst random; do
       $T eval --model "$full" --model const-vel --model route --data "$OUT/test$seq" --perturb 0 \
         --pictures "$OUT/eval/pictures-$seq-$select" --samples 6 --select "$select" --report "$OUT/eval/pictures-$seq-$select.json"
