@@ -366,3 +366,31 @@ def test_verify_finds_a_sample_at_a_keyframe_without_a_scan(gappy, tmp_path):
     scanless = int(np.flatnonzero(gappy.read("keyframes/scan_index") < 0)[0])
     zarr.open_array(str(store / "sample_keyframe"), mode="r+")[5] = scanless
     assert verify_store(store) == ["array sample_keyframe: 1 sample(s) at keyframes without a LiDAR scan (first at row 5)"]
+
+
+def test_samples_across_a_gap_in_the_pose_track_are_dropped_and_counted():
+    """A GNSS dropout (poses missing for 30 m of driving): no sample's past or future spans it."""
+    from topotraj.toolkit.labels.samples import LabelParams, build_labels
+
+    x = np.concatenate([np.arange(0, 200, 1.0), np.arange(230, 430, 1.0)])  # 1 m per frame, a 30 m hole at 200 m
+    n = len(x)
+    track = PoseTrack(
+        t_ns=np.arange(n, dtype=np.int64) * 100_000_000,
+        xy=np.stack([x + 500_000, np.full(n, 5_400_000.0)], axis=1),
+        yaw_rad=np.zeros(n),
+        crs="EPSG:32632",
+    )
+    route = np.stack([np.arange(-10, 450, 2.0) + 500_000, np.full(230, 5_400_000.0)], axis=1)
+    params = LabelParams()
+    labels = build_labels(track, route, params)
+    steps = np.hypot(*np.diff(labels.future, axis=1).transpose(2, 0, 1))
+    assert steps.max() < 2.5  # every future point 2 m from the last
+    past = labels.past[:, : params.num_past]
+    past_steps = np.hypot(*np.diff(past, axis=1).transpose(2, 0, 1))
+    assert np.nanmax(past_steps) < 2.5
+    # the keyframes whose 10 past or 10 future keyframes reach over the hole: about 20 of them
+    assert 18 <= labels.stats["samples_across_pose_gap"] <= 21
+    assert (
+        len(labels) + labels.stats["samples_across_pose_gap"] + labels.stats["dropped_short_future"] + 2
+        == labels.stats["keyframes"]
+    )

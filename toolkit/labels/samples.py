@@ -126,6 +126,17 @@ def keyframe_context(
     return past, route, route_past
 
 
+GAP_M = 5.0
+"""A step between consecutive keyframes longer than the spacing plus this is a gap in the pose track (a GNSS
+dropout, poses missing from the recording): one frame's travel at 10 Hz stays below it up to 180 km/h."""
+
+
+def gap_after(keyframe_xy: np.ndarray, spacing_m: float) -> np.ndarray:
+    """(K,) bool: True where the step from keyframe k to k + 1 is a gap (longer than ``spacing_m`` + :data:`GAP_M`)."""
+    steps = np.hypot(*np.diff(keyframe_xy, axis=0).T) if len(keyframe_xy) > 1 else np.zeros(0)
+    return np.append(steps > spacing_m + GAP_M, False)
+
+
 def build_labels(
     track: PoseTrack, route_xy: np.ndarray, params: LabelParams = LabelParams(), keyframe_ok: np.ndarray | None = None
 ) -> SampleLabels:
@@ -134,6 +145,8 @@ def build_labels(
     A keyframe becomes a sample when it has ``num_future`` future points (counting itself when
     ``include_current``) and ``min_past`` previous keyframes, and ``keyframe_ok`` (K,) bool, when
     given, is True for it (False: no LiDAR scan; such keyframes still give others their past and future).
+    A sample whose past or future keyframes span a gap in the pose track (:func:`gap_after`) is dropped
+    and counted: its points would not be 2 m apart.
     """
     kf = select_keyframes(track.xy, params.keyframe_spacing_m)
     if keyframe_ok is not None and len(keyframe_ok) != len(kf):
@@ -142,14 +155,19 @@ def build_labels(
     rt = track_along_route(poses[:, :2], route_xy, params.route)
     first_future = 0 if params.include_current else 1
     keep = []
-    without_scan = 0
+    without_scan = across_gap = 0
+    gaps = np.concatenate([[0], np.cumsum(gap_after(poses[:, :2], params.keyframe_spacing_m))])  # gaps before k
     for rank in range(len(kf)):
         if rank < params.min_past:
             continue
-        if rank + first_future + params.num_future > len(kf):
+        last = rank + first_future + params.num_future  # one past the last future keyframe
+        if last > len(kf):
             break
         if keyframe_ok is not None and not keyframe_ok[rank]:
             without_scan += 1
+            continue
+        if gaps[last - 1] != gaps[max(rank - params.num_past, 0)]:
+            across_gap += 1
             continue
         keep.append(rank)
     keep_a = np.asarray(keep, dtype=np.int64)
@@ -164,8 +182,9 @@ def build_labels(
         "keyframes": int(len(kf)),
         "samples": int(n),
         "dropped_short_past": int(min(params.min_past, len(kf))),
-        "dropped_short_future": int(max(0, len(kf) - params.min_past - n - without_scan)),
+        "dropped_short_future": int(max(0, len(kf) - params.min_past - n - without_scan - across_gap)),
         "samples_without_scan": without_scan,
+        "samples_across_pose_gap": across_gap,
         "route_far_matches": int(rt.far[keep_a].sum()) if n else 0,
         "route_distance_median_m": float(np.median(rt.distance_m[keep_a])) if n else float("nan"),
         "route_distance_max_m": float(np.max(rt.distance_m[keep_a])) if n else float("nan"),
