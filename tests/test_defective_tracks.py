@@ -141,10 +141,8 @@ def test_predict_skips_keyframes_without_a_scan_and_says_how_many(gappy, drive, 
 def _mcap_drive(path: Path, drop: range = range(0), scan_shift_ns: int = 0, stamps=None) -> tuple[Path, PoseTrack]:
     """A 10 Hz MCAP drive (NavSatFix + Imu + PointCloud2) with the scans of ``drop`` left out, scan
     stamps shifted by ``scan_shift_ns`` or header stamps replaced by ``stamps`` {scan: t_ns} (log time kept)."""
-    from mcap.writer import CompressionType, Writer
-
     from topotraj.toolkit.synth.plain_drive import drive_along, road_centreline
-    from topotraj.toolkit.synth.ros_writers import TS2, Extrinsics, SensorScan, _Messages, recording_messages
+    from topotraj.toolkit.synth.ros_writers import TS2, Extrinsics, SensorScan, _Messages, recording_messages, write_ros2_mcap
 
     rng = np.random.default_rng(3)
     track = drive_along(road_centreline(rng, 250.0), rng)
@@ -152,24 +150,17 @@ def _mcap_drive(path: Path, drop: range = range(0), scan_shift_ns: int = 0, stam
     scans = [SensorScan(int(t) + scan_shift_ns, pts) for i, t in enumerate(track.t_ns) if i not in drop]
     msgs = _Messages(TS2, ros1=False)
     stamps = stamps or {}
-    with open(path, "wb") as f:
-        w = Writer(f, compression=CompressionType.ZSTD)
-        w.start(profile="ros2", library="test")
-        schemas: dict[str, int] = {}
-        channels: dict[str, int] = {}
+
+    def restamped():
         k = 0
         for topic, t_ns, msg in recording_messages(msgs, track, scans, Extrinsics()):
             if topic.endswith("pointcloud"):
                 if k in stamps:
                     msg = dataclasses.replace(msg, header=msgs.header(stamps[k], "velo_link"))
                 k += 1
-            typ = msg.__msgtype__
-            if typ not in schemas:
-                schemas[typ] = w.register_schema(typ, "ros2msg", TS2.generate_msgdef(typ, ros_version=2)[0].encode())
-            if topic not in channels:
-                channels[topic] = w.register_channel(topic, "cdr", schemas[typ])
-            w.add_message(channels[topic], log_time=t_ns, data=bytes(TS2.serialize_cdr(msg, typ)), publish_time=t_ns)
-        w.finish()
+            yield topic, t_ns, msg
+
+    write_ros2_mcap(path, restamped())
     return path, track
 
 

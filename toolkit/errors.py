@@ -40,19 +40,25 @@ def reason(err: BaseException, limit: int = 240) -> str:
     return f"{type(err).__name__}: {text}" if text else type(err).__name__
 
 
-def read_text(path, what: str, error: type[TopotrajError] = InputFormatError) -> str:
-    """The UTF-8 text of ``path`` (a BOM is dropped); ``error`` naming the file and ``what`` it should be
-    when it is missing, a folder, unreadable or not text."""
+def read_bytes(path, what: str, error: type[TopotrajError] = InputFormatError) -> bytes:
+    """The bytes of ``path``; ``error`` naming the file and ``what`` it should be when it is missing, a folder
+    or unreadable."""
     from pathlib import Path
 
     path = Path(path)
     try:
-        return path.read_bytes().decode("utf-8-sig")
+        return path.read_bytes()
     except FileNotFoundError:
         raise error(f"{path} does not exist; pass {what}") from None
     except IsADirectoryError:
         raise error(f"{path} is a folder; pass {what}") from None
-    except UnicodeDecodeError as e:
-        raise error(f"{path} is not text (byte {e.start} is not UTF-8); pass {what}") from None
     except OSError as e:
         raise error(f"{path} cannot be read ({reason(e)}); pass {what}") from None
+
+
+def read_text(path, what: str, error: type[TopotrajError] = InputFormatError) -> str:
+    """The UTF-8 text of ``path`` (a BOM is dropped); as :func:`read_bytes`, and ``error`` when it is not text."""
+    try:
+        return read_bytes(path, what, error).decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise error(f"{path} is not text (byte {e.start} is not UTF-8); pass {what}") from None

@@ -24,7 +24,7 @@ import numpy as np
 from pyproj import CRS
 from pyproj.exceptions import CRSError
 
-from ..errors import InputFormatError, MapError
+from ..errors import InputFormatError, MapError, read_bytes
 from ..geo import densify, utm_crs_for, utm_to_wgs84, wgs84_to_utm
 from ..version import TOOL_VERSION
 from ._common import Clicks
@@ -103,17 +103,6 @@ def resolve_crs(crs: str) -> str:
     return f"EPSG:{epsg}" if epsg else c.to_string()
 
 
-def _read(path: Path) -> bytes:
-    try:
-        return path.read_bytes()
-    except FileNotFoundError:
-        raise InputFormatError(f"{path} does not exist; check the path of the click file") from None
-    except IsADirectoryError:
-        raise InputFormatError(f"{path} is a folder; pass the click file inside it") from None
-    except OSError as e:
-        raise InputFormatError(f"{path} cannot be read ({e.strerror}); check its permissions") from None
-
-
 def _common_crs(names: list[str], parts: list[np.ndarray]) -> str:
     zones = {}
     for name, latlon in zip(names, parts):
@@ -162,7 +151,7 @@ def build_map(
 
     sources, kinds, datas = [], [], []
     for p in files:
-        data = _read(p)
+        data = read_bytes(p, "a click file (CSV, GeoJSON, KML, GPX or OSM)")
         kinds.append(detect_format(p, data))
         datas.append(data)
         sources.append({"path": p.name, "sha256": hashlib.sha256(data).hexdigest(), "format": kinds[-1]})

@@ -232,18 +232,24 @@ def write_mcap(
     attitude: Attitude | None = None,
 ) -> Path:
     """A ROS 2 MCAP (CDR, zstd chunks, indexed) with the kitti2bag topics."""
+    msgs = _Messages(TS2, ros1=False)
+    return write_ros2_mcap(path, recording_messages(msgs, track, scans, extrinsics, attitude))
+
+
+def write_ros2_mcap(path: Path | str, messages: Iterable[tuple[str, int, RosMessage]]) -> Path:
+    """(topic, log time ns, rosbags ROS 2 message) in order → a ROS 2 MCAP (CDR, zstd chunks, indexed), written
+    under a temporary name and renamed when complete."""
     from mcap.writer import CompressionType, Writer
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    msgs = _Messages(TS2, ros1=False)
     tmp = path.with_name(f".{path.name}.partial")
     with open(tmp, "wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
         w.start(profile="ros2", library="topotraj synth")
         schemas: dict[str, int] = {}
         channels: dict[str, int] = {}
-        for topic, t_ns, msg in recording_messages(msgs, track, scans, extrinsics, attitude):
+        for topic, t_ns, msg in messages:
             typ = msg.__msgtype__
             if typ not in schemas:
                 schemas[typ] = w.register_schema(typ, "ros2msg", TS2.generate_msgdef(typ, ros_version=2)[0].encode())
