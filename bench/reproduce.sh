@@ -9,6 +9,7 @@
 #   NICE=19 bench/reproduce.sh              # in the background, below other work
 #   ONLY=eval bench/reproduce.sh            # evaluate the checkpoints there are now (also runs in progress) and
 #                                           # write the tables; no training
+#   ONLY=train MODELS="cnn mtp" bench/reproduce.sh   # train these and stop (then ONLY=eval for every model)
 #   RURAL=0 bench/reproduce.sh              # kitti-sim only
 #
 # bash reads a script while it runs it: to edit this file during a run, run a copy of it instead,
@@ -79,9 +80,11 @@ fi
 #    variants. Table B: the full model at offsets 0-3 m, 3 repeats (with the offset plot), and at 0-20 m split into
 #    straight and turning samples (bench/route_reliance.py). Pictures: the full model and the baselines on the worst
 #    and on random samples of each sequence.
+evaluate() { [ "$ONLY" != train ]; }
 args=$(models "$OUT/runs")
 full="$OUT/runs/topotraj/checkpoints/last.pt"
 for seq in 08 09 10; do
+  evaluate || break
   for metric in paper aligned; do
     step "eval KITTI-$seq ($metric)"
     # shellcheck disable=SC2086  # one word per argument
@@ -125,6 +128,7 @@ if [ "$RURAL" = 1 ]; then
   fi
   rargs=$(MODELS=$RURAL_MODELS models "$R/runs")
   for metric in paper aligned; do
+    evaluate || break
     step "eval rural ($metric)"
     # shellcheck disable=SC2086
     $T eval $rargs --model const-vel --model route --data "$R/test" --perturb 0 --metric "$metric" \
@@ -133,5 +137,6 @@ if [ "$RURAL" = 1 ]; then
 fi
 
 # 6. the tables of docs/results.md
+evaluate || exit 0
 .venv/bin/python bench/results.py --out "$OUT" --doc docs/results.md
 step "done: reports in $OUT/eval/, tables in docs/results.md"
