@@ -385,3 +385,20 @@ def test_samples_across_a_gap_in_the_pose_track_are_dropped_and_counted():
         len(labels) + labels.stats["samples_across_pose_gap"] + labels.stats["dropped_short_future"] + 2
         == labels.stats["keyframes"]
     )
+
+
+def test_the_past_given_after_a_gap_in_the_pose_track_starts_after_it():
+    """predict serves every keyframe: one just after a GNSS dropout gets no past from before the hole."""
+    from topotraj.toolkit.labels.route import track_along_route
+    from topotraj.toolkit.labels.samples import LabelParams, keyframe_context, segment_start
+
+    x = np.concatenate([np.arange(0, 40, 2.0), np.arange(70, 110, 2.0)])  # keyframes 2 m apart, a 30 m hole
+    poses = np.stack([x + 500_000, np.full(len(x), 5_400_000.0), np.zeros(len(x))], axis=1)
+    route = np.stack([np.arange(-10, 130, 2.0) + 500_000, np.full(70, 5_400_000.0)], axis=1)
+    params = LabelParams()
+    assert segment_start(poses[:, :2], 2.0).tolist() == [0] * 20 + [20] * 20
+    match = track_along_route(poses[:, :2], route, params.route).index
+    past, _, _ = keyframe_context(poses, match, route, np.array([19, 20, 23, 35]), params)
+    known = (~np.isnan(past[..., 0])).sum(axis=1)
+    assert known.tolist() == [10, 0, 3, 10]
+    assert np.nanmin(past[..., 1]) >= -20.0 - 1e-4  # nothing from across the hole (30 m behind and more)

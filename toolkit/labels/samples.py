@@ -94,13 +94,33 @@ def _pad(rows: np.ndarray, length: int) -> np.ndarray:
     return out
 
 
+GAP_M = 5.0
+"""A step between consecutive keyframes longer than the spacing plus this is a gap in the pose track (a GNSS
+dropout, poses missing from the recording): one frame's travel at 10 Hz stays below it up to 180 km/h."""
+
+
+def gap_after(keyframe_xy: np.ndarray, spacing_m: float) -> np.ndarray:
+    """(K,) bool: True where the step from keyframe k to k + 1 is a gap (longer than ``spacing_m`` + :data:`GAP_M`)."""
+    steps = np.hypot(*np.diff(keyframe_xy, axis=0).T) if len(keyframe_xy) > 1 else np.zeros(0)
+    return np.append(steps > spacing_m + GAP_M, False)
+
+
+def segment_start(keyframe_xy: np.ndarray, spacing_m: float) -> np.ndarray:
+    """(K,) int64: the first keyframe after the last gap (:func:`gap_after`) at or before each keyframe (0 if none)."""
+    starts = np.zeros(len(keyframe_xy), np.int64)
+    after = np.flatnonzero(gap_after(keyframe_xy, spacing_m)[:-1]) + 1
+    starts[after] = after
+    return np.maximum.accumulate(starts) if len(starts) else starts
+
+
 def keyframe_context(
     poses: np.ndarray, match_index: np.ndarray, route_xy: np.ndarray, ranks: np.ndarray, params: LabelParams
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """What a predictor may know at keyframes ``ranks``: (past, route, route_past), ego metres, float32.
 
     The one definition used by labelling (samples) and by ``predict`` (every keyframe, also those
-    without a future).
+    without a future). The past stops at a gap in the pose track (:func:`gap_after`): a keyframe after a
+    GNSS dropout is given only the keyframes since, as if the drive began there.
 
     Args:
         poses: (K, 3) every keyframe's UTM x, y (m), yaw (rad).
@@ -117,24 +137,14 @@ def keyframe_context(
     route = np.empty((n, r, 2), np.float32)
     route_past = np.empty((n, r, 2), np.float32)
     kxy = poses[:, :2]
+    since = segment_start(kxy, params.keyframe_spacing_m)
     for i, rank in enumerate(np.asarray(ranks, np.int64)):
         pose = poses[rank]
-        past[i] = _pad(world_to_ego(kxy[max(rank - p, 0) : rank][::-1], pose), p)
+        past[i] = _pad(world_to_ego(kxy[max(rank - p, since[rank]) : rank][::-1], pose), p)
         ahead, behind = local_route(route_xy, int(match_index[rank]), pose, r)
         route[i] = _pad(ahead, r)
         route_past[i] = _pad(behind, r)
     return past, route, route_past
-
-
-GAP_M = 5.0
-"""A step between consecutive keyframes longer than the spacing plus this is a gap in the pose track (a GNSS
-dropout, poses missing from the recording): one frame's travel at 10 Hz stays below it up to 180 km/h."""
-
-
-def gap_after(keyframe_xy: np.ndarray, spacing_m: float) -> np.ndarray:
-    """(K,) bool: True where the step from keyframe k to k + 1 is a gap (longer than ``spacing_m`` + :data:`GAP_M`)."""
-    steps = np.hypot(*np.diff(keyframe_xy, axis=0).T) if len(keyframe_xy) > 1 else np.zeros(0)
-    return np.append(steps > spacing_m + GAP_M, False)
 
 
 def build_labels(
@@ -156,7 +166,7 @@ def build_labels(
     first_future = 0 if params.include_current else 1
     keep = []
     without_scan = across_gap = 0
-    gaps = np.concatenate([[0], np.cumsum(gap_after(poses[:, :2], params.keyframe_spacing_m))])  # gaps before k
+    since = segment_start(poses[:, :2], params.keyframe_spacing_m)
     for rank in range(len(kf)):
         if rank < params.min_past:
             continue
@@ -166,7 +176,7 @@ def build_labels(
         if keyframe_ok is not None and not keyframe_ok[rank]:
             without_scan += 1
             continue
-        if gaps[last - 1] != gaps[max(rank - params.num_past, 0)]:
+        if since[last - 1] > max(rank - params.num_past, 0):  # a gap after the first past keyframe
             across_gap += 1
             continue
         keep.append(rank)
