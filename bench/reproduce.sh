@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The paper's tables on kitti-sim and a synthetic rural benchmark: render, ingest, train every model, evaluate,
 # write the tables of docs/results.md. Every step is resumable: rerun the script after a stop and it continues
-# where it was (finished steps are skipped, an interrupted training continues with --resume). Long: days of CPU
+# where it was (finished steps are skipped, an interrupted training continues with --resume; the full model's
+# offset, route-reliance and picture reports are redone only when its checkpoint is newer). Long: days of CPU
 # on a 2-core machine for every model (see docs/results.md for what one session gets through).
 #
 #   bench/reproduce.sh                      # everything, into reproduce/
@@ -81,6 +82,8 @@ fi
 #    straight and turning samples (bench/route_reliance.py). Pictures: the full model and the baselines on the worst
 #    and on random samples of each sequence.
 evaluate() { [ "$ONLY" != train ]; }
+# fresh REPORT: it exists and is newer than the full model's checkpoint (the full-model-only reports are kept)
+fresh() { [ -f "$1" ] && [ "$1" -nt "$full" ]; }
 args=$(models "$OUT/runs")
 full="$OUT/runs/topotraj/checkpoints/last.pt"
 for seq in 08 09 10; do
@@ -91,20 +94,24 @@ for seq in 08 09 10; do
     $T eval $args --model const-vel --model route --data "$OUT/test$seq" --perturb 0 --metric "$metric" \
       --report "$OUT/eval/kitti-$seq-$metric.json"
   done
-  if [ -f "$full" ]; then
+  [ -f "$full" ] || continue
+  if ! fresh "$OUT/eval/kitti-$seq-offsets.json"; then
     step "eval KITTI-$seq (route offsets 0-3 m)"
     $T eval --model "$full" --model const-vel --model route --data "$OUT/test$seq" --perturb 0,1,2,3 --repeats 3 \
       --report "$OUT/eval/kitti-$seq-offsets.json"
+  fi
+  if ! fresh "$OUT/eval/route-reliance-$seq.md"; then
     step "eval KITTI-$seq (route offsets 0-20 m: what the model takes from the route, straight vs turning)"
     $T eval --model "$full" --model route --data "$OUT/test$seq" --perturb 0,5,10,20 --repeats 3 \
       --report "$OUT/eval/kitti-$seq-far.json" > /dev/null
     .venv/bin/python bench/route_reliance.py --csv "$OUT/eval/kitti-$seq-far.csv" --data "$OUT/test$seq" \
       | tee "$OUT/eval/route-reliance-$seq.md"
-    for select in worst random; do
-      $T eval --model "$full" --model const-vel --model route --data "$OUT/test$seq" --perturb 0 \
-        --pictures "$OUT/eval/pictures-$seq-$select" --samples 6 --select "$select" --report "$OUT/eval/pictures-$seq-$select.json"
-    done
   fi
+  for select in worst random; do
+    fresh "$OUT/eval/pictures-$seq-$select.json" && continue
+    $T eval --model "$full" --model const-vel --model route --data "$OUT/test$seq" --perturb 0 \
+      --pictures "$OUT/eval/pictures-$seq-$select" --samples 6 --select "$select" --report "$OUT/eval/pictures-$seq-$select.json"
+  done
 done
 
 # 5. rural: Pandar64 on unpaved tracks, training and test regions from different seeds (another world each)
