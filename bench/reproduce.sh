@@ -41,7 +41,7 @@ train() {
   [ "$model" = cnn ] && zoo=(--model mtp --set model.modes=1)
   step "train $model on $data ($CONFIG, $EPOCHS epochs) $resume"
   ( time $T train --data "$data" --out "$run" "${zoo[@]}" --config "$CONFIG" --epochs "$EPOCHS" --seed 0 $resume ) \
-    2>&1 | tee -a "$OUT/train-$(basename "$(dirname "$run")")-$model.log" | grep -E "^epoch|^done|^real"
+    2>&1 | tee -a "$OUT/train-$(echo "${run#"$OUT"/}" | tr / -).log" | grep -E "^epoch|^done|^real"
   touch "$run/done"
 }
 
