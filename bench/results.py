@@ -5,9 +5,9 @@
 Reads what bench/reproduce.sh leaves in ``--out``: ``eval/kitti-{08,09,10}-{paper,aligned}.json`` (one
 comparison report per test sequence and metric variant, route offset 0), ``eval/kitti-{08,09,10}-offsets.json``
 (the full model at route offsets 0-3 m), ``eval/rural-{paper,aligned}.json`` when the rural
-benchmark ran, and ``runs/<model>/{run.json,log.csv}`` (epochs and training time). Replaces everything between
-``<!-- tables:begin -->`` and ``<!-- tables:end -->`` in ``--doc``; the prose around it is kept. A model without
-a report yet gets a row saying so, never a number.
+benchmark ran, and ``runs/<model>/{run.json,log.csv}`` and ``rural/runs/<model>/…`` (epochs and training
+time). Replaces everything between ``<!-- tables:begin -->`` and ``<!-- tables:end -->`` in ``--doc``; the prose
+around it is kept. A model without a report yet gets a row saying so, never a number.
 """
 
 from __future__ import annotations
@@ -176,17 +176,33 @@ def table_pointwise(reports: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
     return lines + [""]
 
 
-def table_rural(reports: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
-    rep = reports.get("rural-paper", {})
-    lines = ["| model | FDE | minADE₁ | HitRate₁ |", "|---|---:|---:|---:|"]
+def table_rural(reports: dict[str, dict[str, dict[str, Any]]], runs: Path) -> list[str]:
+    """The rural benchmark: every model of Table A, its numbers under both metric variants, and its training."""
+    paper, aligned = reports.get("rural-paper", {}), reports.get("rural-aligned", {})
+    n = next(iter(paper.values()))["samples"] if paper else None
+    lines = [
+        f"Synthetic rural test region ({n if n else '—'} samples), route offset 0; `aligned` in brackets where it differs",
+        "",
+        "| model | FDE | minADE₁ | minADE₃ | HitRate₁ | HitRate₃ | training |",
+        "|---|---:|---:|---:|---:|---:|---|",
+    ]
     for model in TABLE_A:
-        level = at_offset(rep[model], 0.0) if model in rep else None
-        if level is not None:
-            lines.append(f"| {NAMES[model]} | " + " | ".join(fmt(level[0][k]) for k in ("FDE", "minADE_1", "HitRate_1")) + " |")
-    if len(lines) == 2:
-        lines.append("| (no rural report yet) | | | |")
+        trained = "—" if model in ("const-vel", "route") else training(runs / model, paper.get(model))
+        level = at_offset(paper[model], 0.0) if model in paper else None
+        if level is None:
+            lines.append(f"| {NAMES[model]} | no report yet | | | | | {trained} |")
+            continue
+        other = at_offset(aligned[model], 0.0) if model in aligned else None
+        cells = []
+        for key in ("FDE", "minADE_1", "minADE_3", "HitRate_1", "HitRate_3"):
+            ours, alt = fmt(level[0].get(key)), fmt(other[0].get(key)) if other else "—"
+            cells.append(ours if alt in (ours, "—") else f"{ours} ({alt})")
+        lines.append(f"| {NAMES[model]} | " + " | ".join(cells) + f" | {trained} |")
     f, a, h = PAPER_FULL["rural"]
-    return lines + [f"| *paper: full model (their rural set)* | *{f:.2f}* | *{a:.2f}* | *{h:.2f}* |", ""]
+    return lines + [
+        f"| *paper: full model (their rural set)* | *{f:.2f}* | *{a:.2f}* | | *{h:.2f}* | | *120 epochs, 4 GPUs* |",
+        "",
+    ]
 
 
 def tables(out: Path) -> str:
@@ -199,7 +215,7 @@ def tables(out: Path) -> str:
     lines += ["### Table B — route perturbation (paper Table 2)", ""] + table_b(reports)
     lines += ["### Table C — ablations (paper Table 1)", ""] + table_c(reports, runs)
     lines += ["### Pointwise metrics, for readers of other benchmarks", ""] + table_pointwise(reports)
-    lines += ["### Rural", ""] + table_rural(reports)
+    lines += ["### Rural", ""] + table_rural(reports, out / "rural" / "runs")
     return "\n".join(lines + [END])
 
 

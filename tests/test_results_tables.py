@@ -29,9 +29,12 @@ def test_tables_hold_the_reports_numbers_and_say_what_is_missing(tmp_path, monke
     drive, clicks = write_plain_drive(tmp_path / "rec", seed=4, length_m=300)
     ingest_recording(drive, tmp_path / "s", load_map(clicks), IngestOptions(lidar=False))
     out = tmp_path / "repro"
-    for name, perturb in (("kitti-10-paper", "0"), ("kitti-10-offsets", "0,1,2,3")):
+    runs = (("kitti-10-paper", "0", "paper"), ("kitti-10-offsets", "0,1,2,3", "paper"))
+    runs += (("rural-paper", "0", "paper"), ("rural-aligned", "0", "aligned"))
+    for name, perturb, metric in runs:
         args = ["eval", "--model", "const-vel", "--model", "route", "--data", str(tmp_path / "s"), "--perturb", perturb]
-        result = CliRunner().invoke(app, [*args, "--repeats", "2", "--report", str(out / "eval" / f"{name}.json")])
+        args += ["--metric", metric, "--repeats", "2", "--report", str(out / "eval" / f"{name}.json")]
+        result = CliRunner().invoke(app, args)
         assert result.exit_code == 0, result.stderr
     doc = tmp_path / "results.md"
     doc.write_text("# Results\n\nprose kept\n\n<!-- tables:begin -->\nstale\n<!-- tables:end -->\n\nafter\n")
@@ -44,6 +47,11 @@ def test_tables_hold_the_reports_numbers_and_say_what_is_missing(tmp_path, monke
     assert "| full model | no report yet |" in k10 and "| MTP | no report yet | | | | | | | not trained yet |" in k10
     assert "| *paper: full model* | *0.61* | *0.25* |" in k10
     assert "**KITTI-08** (— samples" in text  # no report: no numbers
+    rural = text[text.index("### Rural") :]
+    cv_rural = json.loads((out / "eval" / "rural-paper.json").read_text())["reports"][0]
+    assert cv_rural["model"] == "const-vel"
+    assert f"| constant velocity & yaw | {cv_rural['perturbation'][0]['mean']['FDE']:.2f}" in rural
+    assert "| full model | no report yet | | | | | not trained yet |" in rural
     # the block is replaced in place, the prose around it kept
     monkeypatch.setattr(sys, "argv", ["results.py", "--out", str(out), "--doc", str(doc)])
     results.main()
