@@ -2,8 +2,8 @@
 
     .venv/bin/python bench/route_reliance.py --csv report.csv --data STORE_OR_FOLDER [--turn-m 4]
 
-Reads the per-sample CSV of a ``topotraj eval --perturb 0,5,10,20 --report report.json`` run and the stores it
-evaluated; a sample "turns" when its ground truth ends more than ``--turn-m`` metres to the side (|x| of the last
+Reads the per-sample CSV of a ``topotraj eval --perturb 0,5,10,20 --report report.json`` run (or any eval CSV:
+at offset 0 alone it compares models at the turns) and the stores it evaluated; a sample "turns" when its ground truth ends more than ``--turn-m`` metres to the side (|x| of the last
 future point, ego frame). Prints, per predictor and offset, the mean FDE of straight and of turning samples and
 their counts. A model that reads the road from the LiDAR keeps its FDE on straight samples as the route moves away;
 on turning samples the route is what says which way, so there the FDE shows how much the model follows it.
@@ -33,6 +33,15 @@ def turning(data: Path, turn_m: float) -> dict[tuple[str, int], bool]:
     return out
 
 
+def predictor(name: str) -> str:
+    """A CSV ``model`` cell as a row name: a baseline's name, a trained model's run folder ("mtp (runs/cnn/
+    checkpoints/last.pt)" → "cnn"), so two runs of one architecture stay apart."""
+    if " (" not in name or not name.endswith(")"):
+        return name
+    checkpoint = Path(name[name.index(" (") + 2 : -1])
+    return checkpoint.parent.parent.name if checkpoint.parent.name == "checkpoints" else name.split(" (")[0]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--csv", required=True, type=Path, help="per-sample CSV of topotraj eval --report")
@@ -43,7 +52,7 @@ def main() -> None:
     fde: dict[tuple[str, float, bool], list[float]] = defaultdict(list)
     for row in csv.DictReader(args.csv.open()):
         turn = turns[(row["recording"], int(row["sample"]))]
-        fde[(row["model"].split(" (")[0], float(row["offset_m"]), turn)].append(float(row["FDE"]))
+        fde[(predictor(row["model"]), float(row["offset_m"]), turn)].append(float(row["FDE"]))
     n_turn = sum(turns.values())
     print(f"{args.csv}: {len(turns)} samples, {n_turn} turning (|x_end| > {args.turn_m:g} m)")
     print("| predictor | route offset ± (m) | FDE straight | FDE turning |")

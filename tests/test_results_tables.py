@@ -57,3 +57,14 @@ def test_tables_hold_the_reports_numbers_and_say_what_is_missing(tmp_path, monke
     results.main()
     written = doc.read_text()
     assert written.startswith("# Results\n\nprose kept\n") and written.endswith("\n\nafter\n") and "stale" not in written
+
+
+def test_route_reliance_keeps_two_runs_of_one_architecture_apart():
+    spec = importlib.util.spec_from_file_location("route_reliance", BENCH.with_name("route_reliance.py"))
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.predictor("mtp (/r/runs/cnn/checkpoints/last.pt)") == "cnn"
+    assert mod.predictor("mtp (/r/runs/mtp/checkpoints/last.pt)") == "mtp"
+    assert mod.predictor("mtp (/elsewhere/model.pt)") == "mtp"
+    assert mod.predictor("const-vel") == "const-vel"
