@@ -3,10 +3,11 @@
     .venv/bin/python bench/route_reliance.py --csv report.csv --data STORE_OR_FOLDER [--turn-m 4]
 
 Reads the per-sample CSV of a ``topotraj eval --perturb 0,5,10,20 --report report.json`` run (or any eval CSV:
-at offset 0 alone it compares models at the turns) and the stores it evaluated; a sample "turns" when its ground truth ends more than ``--turn-m`` metres to the side (|x| of the last
-future point, ego frame). Prints, per predictor and offset, the mean FDE of straight and of turning samples and
-their counts. A model that reads the road from the LiDAR keeps its FDE on straight samples as the route moves away;
-on turning samples the route is what says which way, so there the FDE shows how much the model follows it.
+at offset 0 alone it compares models at the turns) and the stores it evaluated; a sample "turns" when its ground
+truth ends more than ``--turn-m`` metres to the side (|x| of the last future point, ego frame). Prints, per
+predictor and offset, the mean FDE of straight and of turning samples and their counts. A model that reads the road
+from the LiDAR keeps its FDE on straight samples as the route moves away; on turning samples the route is what says
+which way, so there the FDE shows how much the model follows it.
 """
 
 from __future__ import annotations
