@@ -94,6 +94,9 @@ for seq in 08 09 10; do
     $T eval $args --model const-vel --model route --data "$OUT/test$seq" --perturb 0 --metric "$metric" \
       --report "$OUT/eval/kitti-$seq-$metric.json"
   done
+  # every model on straight and on turning samples (ground truth ending > 4 m to the side)
+  .venv/bin/python bench/route_reliance.py --csv "$OUT/eval/kitti-$seq-paper.csv" --data "$OUT/test$seq" \
+    > "$OUT/eval/turns-$seq.md"
   [ -f "$full" ] || continue
   if ! fresh "$OUT/eval/kitti-$seq-offsets.json"; then
     step "eval KITTI-$seq (route offsets 0-3 m)"
