@@ -402,3 +402,12 @@ def test_the_past_given_after_a_gap_in_the_pose_track_starts_after_it():
     known = (~np.isnan(past[..., 0])).sum(axis=1)
     assert known.tolist() == [10, 0, 3, 10]
     assert np.nanmin(past[..., 1]) >= -20.0 - 1e-4  # nothing from across the hole (30 m behind and more)
+
+
+def test_clocks_a_moment_apart_are_one_clock():
+    """Only ranges over a second apart are called different clocks (wall clock vs use_sim_time)."""
+    from topotraj.toolkit.sources.ros.summary import clock_mismatch
+
+    assert clock_mismatch((10, 10), (11, 11)) is None  # one scan, one pose, 1 ns apart
+    assert clock_mismatch((0, 5_000_000_000), (5_500_000_000, 9_000_000_000)) is None
+    assert "do not overlap" in (clock_mismatch((0, 10), (3_600_000_000_000, 3_700_000_000_000)) or "")

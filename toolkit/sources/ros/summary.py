@@ -108,10 +108,15 @@ def _range(span: tuple[int, int]) -> str:
     return f"{start} + {(span[1] - span[0]) / 1e9:.1f} s"
 
 
+CLOCK_GAP_NS = 1_000_000_000
+"""Scan and pose stamp ranges further apart than this (1 s) are on different clocks; closer ones are one clock."""
+
+
 def clock_mismatch(scans: tuple[int, int], poses: tuple[int, int]) -> str | None:
-    """One line with both time ranges where the scan and pose stamps (first, last in ns) do not overlap,
-    e.g. wall-clock scans and simulated-time poses; None where they do."""
-    if max(scans[0], poses[0]) <= min(scans[1], poses[1]):
+    """One line with both time ranges where the scan and pose stamps (first, last in ns) lie more than
+    :data:`CLOCK_GAP_NS` apart, e.g. wall-clock scans and simulated-time poses; None where they overlap or
+    nearly do (a short recording whose one scan and one pose are a few ms apart is not a clock problem)."""
+    if max(scans[0], poses[0]) - min(scans[1], poses[1]) <= CLOCK_GAP_NS:
         return None
     return (
         f"the scan and pose clocks do not overlap: scans {_range(scans)}, poses {_range(poses)}; one is probably "
