@@ -146,11 +146,12 @@ def _index_problems(group_arrays: dict[str, zarr.Array]) -> list[str]:
     """Row pointers within range: ``sample_keyframe`` into the keyframes, ``keyframes/track_index`` into the track;
     no sample at a keyframe without a scan."""
     problems = []
+    read: dict[str, np.ndarray] = {}
     for name, target in (("sample_keyframe", "keyframes/t_ns"), ("keyframes/track_index", "track/t_ns")):
         if name not in group_arrays or target not in group_arrays:
             continue
         try:
-            rows = np.asarray(group_arrays[name][...])
+            rows = read[name] = np.asarray(group_arrays[name][...])
         except Exception:
             continue  # already reported by the chunk check
         n = int(group_arrays[target].shape[0])
@@ -159,10 +160,10 @@ def _index_problems(group_arrays: dict[str, zarr.Array]) -> list[str]:
             problems.append(
                 f"array {name}: {int(bad.sum())} row(s) outside 0…{n - 1} of {target} (first at row {int(np.argmax(bad))})"
             )
-    if problems or "sample_keyframe" not in group_arrays or "keyframes/scan_index" not in group_arrays:
+    if problems or "sample_keyframe" not in read or "keyframes/scan_index" not in group_arrays:
         return problems
     try:  # a keyframe without a LiDAR scan (scan_index -1, zero BEV) is never a sample
-        scanless = np.asarray(group_arrays["keyframes/scan_index"][...])[np.asarray(group_arrays["sample_keyframe"][...])] < 0
+        scanless = np.asarray(group_arrays["keyframes/scan_index"][...])[read["sample_keyframe"]] < 0
     except Exception:
         return problems  # already reported by the chunk check
     if scanless.any():
