@@ -12,6 +12,7 @@
 #                                           # write the tables; no training
 #   ONLY=train MODELS="cnn mtp" bench/reproduce.sh   # train these and stop (then ONLY=eval for every model)
 #   RURAL=0 bench/reproduce.sh              # kitti-sim only
+#   TRAIN_ARGS="--set train.threads=1" …    # extra `topotraj train` arguments (two runs side by side, one core each)
 #
 # bash reads a script while it runs it: to edit this file during a run, run a copy of it instead,
 #   cp bench/reproduce.sh /tmp/r.sh && REPO=$PWD bash /tmp/r.sh
@@ -25,6 +26,7 @@ CONFIG=${CONFIG:-lite}
 MODELS=${MODELS:-"topotraj cnn mtp multipath covernet heatmap-only topotraj-t0 topotraj-t1 topotraj-t2 topotraj-t3"}
 RURAL_MODELS=${RURAL_MODELS:-"topotraj cnn mtp multipath covernet"}
 ONLY=${ONLY:-all}
+TRAIN_ARGS=${TRAIN_ARGS:-}
 RURAL=${RURAL:-1}
 T="nice -n ${NICE:-0} .venv/bin/topotraj"
 M=$SHARED/kitti-topometric
@@ -40,7 +42,7 @@ train() {
   [ -f "$run/checkpoints/last.pt" ] && resume="--resume"
   [ "$model" = cnn ] && zoo=(--model mtp --set model.modes=1)
   step "train $model on $data ($CONFIG, $EPOCHS epochs) $resume"
-  ( time $T train --data "$data" --out "$run" "${zoo[@]}" --config "$CONFIG" --epochs "$EPOCHS" --seed 0 $resume ) \
+  ( time $T train --data "$data" --out "$run" "${zoo[@]}" --config "$CONFIG" --epochs "$EPOCHS" --seed 0 $resume $TRAIN_ARGS ) \
     2>&1 | tee -a "$OUT/train-$(echo "${run#"$OUT"/}" | tr / -).log" | grep -E "^epoch|^done|^real"
   touch "$run/done"
 }

@@ -7,7 +7,9 @@ comparison report per test sequence and metric variant, route offset 0), ``eval/
 (the full model at route offsets 0-3 m), ``eval/rural-{paper,aligned}.json`` when the rural
 benchmark ran, and ``runs/<model>/{run.json,log.csv}`` and ``rural/runs/<model>/…`` (epochs and training
 time). Replaces everything between ``<!-- tables:begin -->`` and ``<!-- tables:end -->`` in ``--doc``; the prose
-around it is kept. A model without a report yet gets a row saying so, never a number.
+around it is kept. A model without a report yet gets a row saying so, never a number, unless ``--doc`` already has
+numbers for that row: a run folder holds what one machine trained, and rows made from another folder (an earlier
+session, another machine) are kept as they are and listed on stdout, not erased (``--fresh`` erases them).
 """
 
 from __future__ import annotations
@@ -48,6 +50,13 @@ PAPER_ABLATION_K10_FDE = {
     "topotraj": 0.61,
 }
 BEGIN, END = "<!-- tables:begin -->", "<!-- tables:end -->"
+MISSING = "| no report yet |"
+NO_SAMPLES = "(— samples"  # a caption without a report
+
+
+def missing(line: str) -> bool:
+    """A row or caption the reports had nothing for."""
+    return MISSING in line or NO_SAMPLES in line
 
 
 def load_reports(path: Path) -> dict[str, dict[str, Any]]:
@@ -169,6 +178,7 @@ def table_pointwise(reports: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
         for model in TABLE_A:
             level = at_offset(rep[model], 0.0) if model in rep else None
             if level is None:
+                lines.append(f"| KITTI-{seq} | {NAMES[model]} {MISSING} | | | |")
                 continue
             m = level[0]
             keys = ("minADE_pointwise_1", "minFDE_pointwise_1", "MissRate_endpoint_1", "MissRate_max_1", "Hausdorff")
@@ -205,6 +215,41 @@ def table_rural(reports: dict[str, dict[str, dict[str, Any]]], runs: Path) -> li
     ]
 
 
+def row_keys(block: str) -> list[tuple[str, ...] | None]:
+    """Where each line of a tables block stands, None for a line that is not a table row or caption: (section
+    heading, the caption's first word, and for a row its first cell, and its second where the first names a
+    sequence)."""
+    keys: list[tuple[str, ...] | None] = []
+    heading = caption = ""
+    for line in block.splitlines():
+        key = None
+        if line.startswith("#"):
+            heading, caption = line, ""
+        elif line.startswith("| "):  # a header row gets a key too; no row is named like a header
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            key = (heading, caption, *cells[: 2 if cells[0].startswith("KITTI-") else 1])
+        elif line and not line.startswith(("|", "<!--")):
+            caption = line.split()[0]
+            key = (heading, caption)
+        keys.append(key)
+    return keys
+
+
+def keep_rows(block: str, previous: str) -> tuple[str, list[str]]:
+    """``block`` with each row that has no report taken from ``previous`` where that has numbers for it; the
+    pointwise rows still without numbers are left out. Returns the block and where each kept row stands."""
+    old = {key: line for key, line in zip(row_keys(previous), previous.splitlines()) if key and not missing(line)}
+    lines, kept = [], []
+    for key, line in zip(row_keys(block), block.splitlines()):
+        if key and missing(line) and key in old:
+            line = old[key]
+            if len(key) > 2:
+                kept.append(" · ".join(part.strip("#* ") for part in key if part))
+        if not (MISSING in line and line.startswith("| KITTI-")):
+            lines.append(line)
+    return "\n".join(lines), kept
+
+
 def tables(out: Path) -> str:
     ev, runs = out / "eval", out / "runs"
     names = [f"kitti-{s}-{v}" for s in SEQUENCES for v in ("paper", "aligned", "offsets")] + ["rural-paper", "rural-aligned"]
@@ -223,11 +268,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("reproduce"), help="the OUT folder of bench/reproduce.sh")
     ap.add_argument("--doc", type=Path, default=Path("docs/results.md"))
+    ap.add_argument("--fresh", action="store_true", help="rows without a report in --out say so, numbers or not")
     args = ap.parse_args()
     block = tables(args.out)
     doc = args.doc.read_text() if args.doc.is_file() else f"# Results\n\n{BEGIN}\n{END}\n"
     if BEGIN not in doc:
         doc += f"\n{BEGIN}\n{END}\n"
+    previous = doc[doc.index(BEGIN) : doc.index(END)] if END in doc else ""
+    block, kept = keep_rows(block, "" if args.fresh else previous)
+    for row in kept:
+        print(f"kept from {args.doc} (no report in {args.out}): {row}")
     doc = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: block, doc, flags=re.S)
     args.doc.write_text(doc)
     print(f"{args.doc}: tables from {args.out}/eval")

@@ -68,3 +68,46 @@ def test_route_reliance_keeps_two_runs_of_one_architecture_apart():
     assert mod.predictor("mtp (/r/runs/mtp/checkpoints/last.pt)") == "mtp"
     assert mod.predictor("mtp (/elsewhere/model.pt)") == "mtp"
     assert mod.predictor("const-vel") == "const-vel"
+
+
+def test_rows_without_a_report_keep_the_numbers_an_earlier_run_folder_gave_them():
+    results = _results_module()
+    previous = "\n".join(
+        [
+            "### Table A",
+            "**KITTI-10** (355 samples, metric `paper`)",
+            "| model | FDE | training |",
+            "| route (follow the map) | 2.10 | — |",
+            "| full model | 0.46 | 40/40 epochs, 3.4 h |",
+            "| MTP | no report yet | not trained yet |",
+            "### Table C",
+            "| full model | 0.46 | 40/40 epochs, 3.4 h |",
+            "### Pointwise",
+            "| KITTI-10 | full model | 1.02 |",
+        ]
+    )
+    block = "\n".join(
+        [
+            "### Table A",
+            "**KITTI-10** (— samples, metric `paper`)",
+            "| model | FDE | training |",
+            "| route (follow the map) | 2.11 | — |",
+            "| full model | no report yet | not trained yet |",
+            "| MTP | no report yet | not trained yet |",
+            "### Table C",
+            "| full model | no report yet | not trained yet |",
+            "### Pointwise",
+            "| KITTI-10 | full model | no report yet | |",
+            "| KITTI-10 | MTP | no report yet | |",
+        ]
+    )
+    merged, kept = results.keep_rows(block, previous)
+    lines = merged.splitlines()
+    assert "| route (follow the map) | 2.11 | — |" in lines  # a report replaces the old numbers
+    assert lines.count("| full model | 0.46 | 40/40 epochs, 3.4 h |") == 2  # in Table A and in Table C
+    assert "**KITTI-10** (355 samples, metric `paper`)" in lines
+    assert "| MTP | no report yet | not trained yet |" in lines  # nothing to keep: it still says so
+    assert "| KITTI-10 | full model | 1.02 |" in lines and not any("KITTI-10 | MTP" in line for line in lines)
+    assert kept == ["Table A · KITTI-10 · full model", "Table C · full model", "Pointwise · KITTI-10 · full model"]
+    fresh, none = results.keep_rows(block, "")
+    assert none == [] and "| full model | no report yet | not trained yet |" in fresh.splitlines()
