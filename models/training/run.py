@@ -275,6 +275,11 @@ def train(
 
     last_epoch = min(cfg.train.epochs, req.until_epoch or cfg.train.epochs)
     best_train_loss = None
+    # Denormal floats (below 1.2e-38) make x86 float math many times slower. Ablation T3 made them once its heatmap
+    # loss stopped falling (epoch 3 on): its training step took 0.84 s with them and 0.54 s flushed to zero
+    # (bench/bench_denormal.py: its epoch-7 checkpoint, batch 32, one thread; two threads 0.60 and 0.35 s).
+    # Flushing changes only values below 1.2e-38.
+    flush = torch.set_flush_denormal(device.type == "cpu")
     try:
         for epoch in range(start_epoch, last_epoch):
             sampler.set_epoch(epoch, skip=batches_before * cfg.train.batch_size)
@@ -342,6 +347,8 @@ def train(
                     on_epoch(epoch + 1, row)
             dist_env.barrier(env)
     finally:
+        if flush:
+            torch.set_flush_denormal(False)  # the process's default again: it is global state
         dist_env.shutdown(env)
     return TrainResult(out, last_epoch, best, log)
 
