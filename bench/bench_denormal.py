@@ -11,17 +11,16 @@ the values, so random ones do not show them. Prints the median seconds per step 
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
 import time
 
 import torch
+from bench_train import machine  # bench/ is on sys.path when a script in it runs
 
 from topotraj.models.data import TrajectoryDataset, collate, to_model_input
 from topotraj.models.predictor import load_model
+from topotraj.models.training.engine import TARGETS
 from topotraj.models.zoo import build_model
-
-TARGETS = ("heatmap", "target_uv", "future", "traj_mask")
 
 
 def step_seconds(checkpoint: str, batch: dict[str, torch.Tensor], steps: int) -> float:
@@ -51,7 +50,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     ds = TrajectoryDataset([args.store])
     batch = collate(ds.__getitems__(list(range(args.first, args.first + args.batch))))
-    print(f"machine: {platform.processor() or platform.machine()}, {args.threads} torch threads, torch {torch.__version__}")
+    print(f"machine: {machine(torch.device('cpu'))}")
     for checkpoint in args.checkpoints:
         cost = {}
         for flush in (False, True):

@@ -21,12 +21,11 @@ import torch
 
 from topotraj.models.config import load_config
 from topotraj.models.data import Augment, BlockShuffleSampler, TrajectoryDataset, collate, to_model_input
+from topotraj.models.training.engine import TARGETS
 from topotraj.models.training.schedule import build_optimizer, build_scheduler
 from topotraj.models.zoo import FitData, build_model, count_parameters, fit_buffers
 from topotraj.toolkit.grid import BevGrid
 from topotraj.toolkit.labels.samples import LabelParams
-
-TARGETS = ("heatmap", "target_uv", "future", "traj_mask")
 
 
 def machine(device: torch.device) -> str:
