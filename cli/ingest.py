@@ -65,7 +65,10 @@ def ingest_command(
     salvage: bool = typer.Option(
         False,
         "--salvage",
-        help="MCAP: ingest the complete messages of a cut-off or corrupt file (kept and lost go to the store's notes) instead of refusing it.",
+        help=(
+            "Ingest what is complete of a cut-off or corrupt MCAP, or of a ROS1 bag without a usable index (its "
+            "index rebuilt in a temporary copy), instead of refusing it; kept and lost go to the store's notes."
+        ),
     ),
     no_lidar: bool = typer.Option(False, "--no-lidar", help="Ingest poses and labels only, skip the LiDAR BEV."),
     workers: int = typer.Option(1, "--workers", min=1, help="Recordings ingested in parallel (processes)."),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import struct
+import warnings
 
 import numpy as np
 import pytest
@@ -120,6 +121,20 @@ def test_nonfinite_points_are_dropped_and_a_bad_intensity_becomes_zero():
     assert (dec.nonfinite, dec.zero, len(dec.points)) == (3, 1, 2)
     cols = decode_pointcloud2(msg)
     assert len(cols["x"]) == 3 and np.isnan(cols["i"][1])
+
+
+def test_nonfinite_and_huge_points_through_a_transform_are_dropped_without_a_warning():
+    pts = np.float32([[1, 2, 3, 0.5], [np.inf, 0, 0, 0.1], [-np.inf, np.inf, 0, 0.2], [3e38, 3e38, 0, 0.3]])
+    fields = [PointField(n, 4 * k, 7) for k, n in enumerate("x y z i".split())]
+    msg = CloudMessage(fields, 16, 64, 1, 4, False, pts.tobytes())
+    tf = np.eye(4)
+    a = 0.3
+    tf[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]  # inf·0 and inf - inf are NaN, 3e38 · 2 is inf
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        dec = pointcloud2_to_xyzi(msg, transform=tf)
+    assert (dec.nonfinite, len(dec.points)) == (3, 1)
+    np.testing.assert_allclose(dec.points[0, :3], tf[:3, :3] @ [1, 2, 3], rtol=1e-6)
 
 
 def test_empty_cloud_gives_zero_points():

@@ -37,6 +37,7 @@ from topotraj.cli.inspect_cmd import inspect_recording
 from topotraj.toolkit.errors import SourceError
 from topotraj.toolkit.sources import SourceOptions, open_recording
 from topotraj.toolkit.sources.ros import RosRecording
+from topotraj.toolkit.sources.ros.backend import open_backend
 
 T0 = 1_700_000_000_000_000_000
 DT = 100_000_000
@@ -226,19 +227,135 @@ def test_real_mcap_with_its_summary_zeroed_or_cut_off(tmp_path, parts):
     assert open_recording(short, SourceOptions(salvage=True)).info.notes["salvaged"].startswith("salvaged: kept")
 
 
-# -- 1b. ROS1 bags cut off ----------------------------------------------------------------------------
+# -- 1b. ROS1 bags cut off or never closed ----------------------------------------------------------
+def ros1_bag(tmp_path: Path, compression: str | None) -> Path:
+    """A kitti2bag-like ROS1 bag in five chunks."""
+    return write_ros1_bag(tmp_path / f"full-{compression}.bag", kitti2bag_messages(TS1), compression, chunk_bytes=5000)
+
+
+def chunk_messages(bag: Path) -> list[set[tuple[str, int]]]:
+    """(topic, log time) of the messages of each chunk of an intact bag, in file order, from rosbags' index."""
+    from rosbags.rosbag1 import Reader
+
+    with Reader(bag) as r:
+        starts = sorted(c.pos for c in r.chunk_infos)
+        out: list[set[tuple[str, int]]] = [set() for _ in starts]
+        for c in r.connections:
+            for idx in r.indexes[c.id]:
+                out[starts.index(idx.chunk_pos)].add((c.topic, idx.time))
+    return out
+
+
+def salvaged(path: Path) -> dict[tuple[str, int], bytes]:
+    """(topic, log time) → message bytes, as ``--salvage`` reads the bag at ``path``."""
+    with open_backend(path, salvage=True) as b:
+        return {(m.topic, m.log_ns): bytes(m.data) for m in b.messages(b.topics)}
+
+
+def unclosed(full: Path, out: Path) -> Path:
+    """``full`` as ``rosbag record`` leaves a recording it never closed: ``index_pos = 0`` and no index."""
+    data = bytearray(full.read_bytes())
+    at = data.index(b"index_pos=") + len(b"index_pos=")
+    (index_pos,) = struct.unpack_from("<Q", data, at)
+    data[at : at + 8] = bytes(8)
+    out.write_bytes(bytes(data[:index_pos]))
+    return out
+
+
+@pytest.mark.parametrize("compression", [None, "lz4", "bz2"])
 @pytest.mark.parametrize("frac", [0.3, 0.8, 0.97])
-def test_cut_off_ros1_bag_is_refused_with_what_to_do(tmp_path, frac):
-    full = write_ros1_bag(tmp_path / "full.bag", kitti2bag_messages(TS1), "lz4", chunk_bytes=5000)
+def test_cut_off_ros1_bag_is_refused_and_salvage_keeps_its_complete_chunks(tmp_path, frac, compression):
+    from rosbags.rosbag1 import Reader
+
+    full = ros1_bag(tmp_path, compression)
     data = full.read_bytes()
     path = tmp_path / "cut.bag"
     path.write_bytes(data[: int(len(data) * frac)])
-    for salvage in (False, True):
-        with pytest.raises(SourceError) as e:
-            RosRecording(path, salvage=salvage)
-        msg = str(e.value)
-        assert "\n" not in msg and msg.startswith(f"{path}: ")
-        assert ("it is cut off" in msg or "its index" in msg) and "rosbag reindex" in msg
+    with pytest.raises(SourceError) as e:
+        RosRecording(path)
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"{path}: the bag")
+    assert ("is cut off" in msg or "index" in msg) and "--salvage" in msg and "rosbag reindex" in msg
+
+    rec = RosRecording(path, salvage=True)
+    messages = salvaged(path)
+    kept = set(messages)
+    chunks = chunk_messages(full)
+    whole = [c for c in chunks if c <= kept]  # rosbags' own index of the intact bag says which chunk holds what
+    assert kept == set().union(*whole) and len(whole) == int(rec.info.notes["salvaged"].split("from the ")[1].split()[0])
+    assert 0 < len(whole) <= len(chunks) and (len(whole) == len(chunks)) == (frac == 0.97)  # 0.97 cuts the index only
+    with Reader(full) as r:  # kept bytes are the original's, message for message
+        ref = {(c.topic, t): bytes(raw) for c, t, raw in r.messages()}
+    assert all(raw == ref[key] for key, raw in messages.items())
+    notes = rec.info.notes
+    assert notes["damage"].startswith("the bag") and notes["salvaged"].startswith("salvaged: rebuilt the index from")
+    assert ("no message is lost" in notes["salvaged"]) == (frac == 0.97)
+    if "/kitti/oxts/gps/fix" in rec.topics:  # 0.3 keeps one chunk: a scan and /tf_static, LiDAR-only
+        track, ref_track = rec.pose_track(), RosRecording(full).pose_track()
+        at = np.searchsorted(ref_track.t_ns, track.t_ns)
+        assert len(track) > 0 and np.array_equal(ref_track.t_ns[at], track.t_ns)
+        np.testing.assert_allclose(track.xy, ref_track.xy[at], atol=1e-6)
+        np.testing.assert_array_equal(  # a salvaged scan is the intact bag's scan
+            next(rec.read_scans([0])).points, next(RosRecording(full).read_scans([0])).points
+        )
+
+
+def test_ros1_recording_never_closed_is_salvaged_whole(tmp_path):
+    full = ros1_bag(tmp_path, "lz4")
+    path = unclosed(full, tmp_path / "rec.bag.active")
+    with pytest.raises(SourceError, match=r"the bag has no index \(its recording was not closed\).*--salvage"):
+        RosRecording(path)
+    rec, ref = RosRecording(path, salvage=True), RosRecording(full)
+    assert {t: i.count for t, i in rec.topics.items()} == {t: i.count for t, i in ref.topics.items()}
+    assert "the whole file was read, so no message is lost" in rec.info.notes["salvaged"]
+    np.testing.assert_array_equal(rec.pose_track().xy, ref.pose_track().xy)
+    last = len(ref.scan_times_ns()) - 1
+    np.testing.assert_array_equal(next(rec.read_scans([last])).points, next(ref.read_scans([last])).points)
+
+
+def test_ros1_salvage_stops_at_a_damaged_chunk_and_says_where(tmp_path):
+    from rosbags.rosbag1 import Reader
+
+    full = ros1_bag(tmp_path, "lz4")
+    with Reader(full) as r:
+        third = sorted(c.pos for c in r.chunk_infos)[2]
+    data = bytearray(unclosed(full, tmp_path / "u.bag").read_bytes())
+    data[third + 80 : third + 120] = b"\xff" * 40  # inside the third chunk's compressed data
+    path = tmp_path / "garbled.bag"
+    path.write_bytes(bytes(data))
+    rec = RosRecording(path, salvage=True)
+    kept = set(salvaged(path))
+    first_two = chunk_messages(full)[:2]
+    assert kept == first_two[0] | first_two[1]
+    assert (
+        "are lost (damaged: a chunk" in rec.info.notes["salvaged"] and "from the 2 complete chunks" in rec.info.notes["salvaged"]
+    )
+
+
+def test_ros1_bag_without_one_complete_chunk_says_nothing_can_be_salvaged(tmp_path):
+    data = ros1_bag(tmp_path, None).read_bytes()
+    path = tmp_path / "stub.bag"
+    path.write_bytes(data[:5000])  # the bag header and part of the first chunk
+    with pytest.raises(SourceError, match=r"stub\.bag: the bag is cut off.*nothing can be salvaged"):
+        RosRecording(path, salvage=True)
+
+
+def test_ingest_refuses_a_cut_off_bag_and_salvage_ingests_it_with_notes(tmp_path):
+    data = ros1_bag(tmp_path, "bz2").read_bytes()
+    path = tmp_path / "cut.bag"
+    path.write_bytes(data[: int(len(data) * 0.8)])
+    runner = CliRunner()
+    refused = runner.invoke(app, ["ingest", str(path), "-o", str(tmp_path / "s"), "--no-lidar"])
+    assert refused.exit_code == 1 and "Traceback" not in refused.output and "--salvage" in refused.output
+    assert not (tmp_path / "s" / "cut.zarr").exists()
+    ok = runner.invoke(app, ["ingest", str(path), "-o", str(tmp_path / "s"), "--no-lidar", "--salvage"])
+    assert ok.exit_code == 0, ok.output
+    source = json.loads((tmp_path / "s" / "cut.zarr" / "zarr.json").read_text())["attributes"]["source"]
+    assert source["options"]["salvage"] is True and source["notes"]["damage"].startswith("the bag is cut off")
+    assert source["notes"]["salvaged"].startswith("salvaged: rebuilt the index from the 4 complete chunks")
+    with console.capture() as cap:
+        assert inspect_recording(path) is False  # part of it is lost
+    assert "damaged: the bag is cut off" in cap.get()
 
 
 # -- 2. ROS 2 bags whose metadata.yaml counts are not what the storage holds ---------------------------

@@ -24,8 +24,9 @@ class SourceOptions:
         lidar_topic, pose_topic, imu_topic: MCAP / bags: topics to use instead of the ones found by type.
         frame: MCAP / bags: the vehicle frame (a tf child frame, e.g. "base_link").
         intensity_max: MCAP / bags: the sensor intensity that maps to 1.0 (None = per sensor).
-        salvage: MCAP: ingest the complete messages of a file whose data section is cut off or corrupt
-            (what was kept and lost goes to the notes) instead of refusing it.
+        salvage: ingest the complete messages of an MCAP whose data section is cut off or corrupt, or the
+            complete chunks of a ROS1 bag without a usable index (its index rebuilt in a temporary copy);
+            what was kept and lost goes to the notes. Without it such files are refused.
     """
 
     use_calib: bool = True

@@ -19,7 +19,10 @@ LiDAR, only as far as its header, and hands back where each scan is so that
 
 from __future__ import annotations
 
+import atexit
+import shutil
 import struct
+import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,8 +31,19 @@ from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 from mcap.exceptions import McapError
 
 from ...errors import SourceError, reason
+from .bag1_index import RebuiltIndex, rebuild_index
 from .counts import count_mismatch, storage_counts
-from .damage import DataSection, data_damage, read_footer, refusal, rosbag1_damage, salvage_note, summary_damage
+from .damage import (
+    ROSBAG1_MAGIC,
+    DataSection,
+    data_damage,
+    read_footer,
+    refusal,
+    rosbag1_damage,
+    rosbag1_refusal,
+    salvage_note,
+    summary_damage,
+)
 from .lib_errors import CHUNK_ERRORS, MCAP_ERRORS, SUMMARY_ERRORS, rosbags_errors
 from .mcap_chunks import ChunkMessage, Location, McapChunks
 
@@ -37,7 +51,6 @@ if TYPE_CHECKING:
     from mcap.decoder import DecoderFactory
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-ROSBAG1_MAGIC = b"#ROSBAG V2.0\n"
 
 
 @dataclass(frozen=True)
@@ -423,6 +436,36 @@ class RosbagsBackend(Backend):
             pass
 
 
+class SalvagedBagBackend(RosbagsBackend):
+    """A ROS1 bag without a usable index, read by rosbags from a copy whose index was rebuilt from its
+    complete chunks (:mod:`.bag1_index`); errors and notes name the original."""
+
+    def __init__(self, path: Path, damage: str, rebuilt: RebuiltIndex):
+        super().__init__(rebuilt.path, "rosbag1")
+        self.path, self.files = path, [path]
+        self._damage, self._rebuilt = damage, rebuilt
+        self.notes["damage"] = damage
+        self.notes["salvaged"] = rebuilt.note()
+
+    def reopen(self) -> SalvagedBagBackend:
+        return SalvagedBagBackend(self.path, self._damage, self._rebuilt)
+
+
+_REBUILT: dict[tuple[str, int, int], RebuiltIndex] = {}
+
+
+def rebuilt_bag(path: Path) -> RebuiltIndex:
+    """The ROS1 bag at ``path`` with its index rebuilt, in a temporary folder (under ``TMPDIR``) removed when
+    the process exits; rebuilt once per file and process (inspect, ingest's passes and workers share it)."""
+    st = path.stat()
+    key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    if key not in _REBUILT:
+        folder = Path(tempfile.mkdtemp(prefix="topotraj-reindex-"))
+        atexit.register(shutil.rmtree, folder, True)
+        _REBUILT[key] = rebuild_index(path, folder / "reindexed.bag")
+    return _REBUILT[key]
+
+
 class McapBackend(Backend):
     """The ``mcap`` reader with ROS1 and ROS2 decoders; streams through files without a usable index.
 
@@ -676,8 +719,8 @@ class McapCatalog:
 def open_backend(path: Path, *, salvage: bool = False) -> Backend:
     """The backend that reads ``path``: rosbags where it can, the mcap reader otherwise.
 
-    ``salvage``: read an MCAP whose data section is cut off or corrupt up to the damage (noted) instead of
-    refusing it.
+    ``salvage``: read an MCAP whose data section is cut off or corrupt up to the damage, or a ROS1 bag without
+    a usable index from its complete chunks (noted), instead of refusing it.
     """
     if not path.exists():
         raise SourceError(f"{path} does not exist; pass an .mcap file, a ROS1 .bag or a ROS2 bag folder")
@@ -706,6 +749,20 @@ def open_backend(path: Path, *, salvage: bool = False) -> Backend:
     try:
         return RosbagsBackend(path, fmt)
     except rosbags_errors().read as e:
+        damage = rosbag1_damage(path, "index looks damaged" in reason(e)) if fmt == "rosbag1" else None
+        if damage is None:
+            raise open_error(path, fmt, e) from e
+        if not salvage:
+            raise SourceError(rosbag1_refusal(path, damage)) from e
+    rebuilt = rebuilt_bag(path)
+    if not rebuilt.messages:
+        raise SourceError(
+            f"{path}: {damage}, and no complete chunk could be read to rebuild it ({rebuilt.error}); nothing "
+            "can be salvaged — re-copy the bag from where it was recorded"
+        )
+    try:
+        return SalvagedBagBackend(path, damage, rebuilt)
+    except rosbags_errors().read as e:
         raise open_error(path, fmt, e) from e
 
 
@@ -713,9 +770,6 @@ def open_error(path: Path, fmt: str, err: BaseException) -> SourceError:
     """One line on why rosbags cannot open a bag: an unsupported serialisation format is not corruption."""
     what = "ROS1 bag" if fmt == "rosbag1" else "ROS2 bag"
     text = reason(err)
-    damage = rosbag1_damage(path, "index looks damaged" in text) if fmt == "rosbag1" else None
-    if damage is not None:
-        return SourceError(damage)
     if "serialization format" in text.lower():
         return SourceError(
             f"{path}: its messages use a serialisation format that topotraj cannot read ({text}); only ROS "

@@ -144,14 +144,18 @@ def rosbag1_damage(path: Path, index_unreadable: bool) -> str | None:
     if index_pos is None:
         return None
     if index_pos == 0:
-        where = "it has no index (its recording was not closed)"
-    elif index_pos >= size:
-        where = f"it is cut off: its header puts the index at byte {index_pos}, but the file ends at byte {size}"
-    elif index_unreadable:
-        where = f"its index (byte {index_pos} to the end at byte {size}) is cut off or damaged"
-    else:
-        return None
+        return "the bag has no index (its recording was not closed)"
+    if index_pos >= size:
+        return f"the bag is cut off: its header puts the index at byte {index_pos}, but the file ends at byte {size}"
+    if index_unreadable:
+        return f"the bag's index (byte {index_pos} to the end at byte {size}) is cut off or damaged"
+    return None
+
+
+def rosbag1_refusal(path: Path, damage: str) -> str:
+    """The one-line reason ingest gives for a ROS1 bag without a usable index, and what to do."""
     return (
-        f"{path}: {where}, so its messages cannot be located; run `rosbag reindex` on a copy (it rebuilds the "
-        "index from the chunks that are complete) and ingest that — --salvage reads cut-off MCAP files only"
+        f"{path}: {damage}, so its messages cannot be located; pass --salvage to rebuild its index from the "
+        "chunks that are complete (in a temporary copy; what is lost is noted in the store), or run "
+        "`rosbag reindex` on a copy and ingest that"
     )

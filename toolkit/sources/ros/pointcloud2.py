@@ -358,7 +358,8 @@ def pointcloud2_to_xyzi(
         for k in range(3):
             cols[..., k] = src[k]  # one strided copy with type conversion
     else:
-        _transform_into(cols, src, np.asarray(transform, dtype=np.float64))
+        with np.errstate(invalid="ignore", over="ignore"):  # inf or huge points: non-finite, dropped below
+            _transform_into(cols, src, np.asarray(transform, dtype=np.float64))
     if spec.field is None:
         pts[:, 3] = 0.0
     else:
