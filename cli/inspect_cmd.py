@@ -150,7 +150,7 @@ def _ros_notes(info: dict) -> list[str]:
         lost = " — ingest refuses it; --salvage ingests the complete messages" if notes.get("salvaged") else ""
         lines.append(f"damaged: {notes['damage']}{lost}")
     lines += [f"{role}: {text}" for role, text in notes.get("topic_choices", {}).items()]
-    lines += [f"{key}: {notes[key]}" for key in ("counts", "clocks") if notes.get(key)]
+    lines += [f"{key}: {notes[key]}" for key in ("metadata", "counts", "clocks") if notes.get(key)]
     intensity = (info.get("scan") or {}).get("intensity") or {}
     if intensity.get("scale"):
         lines.append(f"intensity: {intensity['scale']}")

@@ -305,8 +305,8 @@ def test_ros1_recording_never_closed_is_salvaged_whole(tmp_path):
     path = unclosed(full, tmp_path / "rec.bag.active")
     with pytest.raises(SourceError, match=r"the bag has no index \(its recording was not closed\).*--salvage"):
         RosRecording(path)
-    rec, ref = RosRecording(path, salvage=True), RosRecording(full)
-    assert {t: i.count for t, i in rec.topics.items()} == {t: i.count for t, i in ref.topics.items()}
+    rec, ref = open_recording(path, SourceOptions(salvage=True)), RosRecording(full)
+    assert rec.info.name == "rec" and {t: i.count for t, i in rec.topics.items()} == {t: i.count for t, i in ref.topics.items()}
     assert "the whole file was read, so no message is lost" in rec.info.notes["salvaged"]
     np.testing.assert_array_equal(rec.pose_track().xy, ref.pose_track().xy)
     last = len(ref.scan_times_ns()) - 1
@@ -386,6 +386,40 @@ def test_bag_topics_are_picked_and_counted_by_the_storage_not_metadata_yaml(tmp_
 def test_bag_whose_metadata_agrees_has_no_counts_note(tmp_path):
     rec = RosRecording(write_ros2_bag(tmp_path / "bag", drive_messages(4)))
     assert "counts" not in rec.info.notes and rec.topics["/gps/fix"].count == 4
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_bag_folder_without_metadata_yaml_is_read_from_its_storage_file_with_a_note(tmp_path, storage):
+    full = write_ros2_bag(tmp_path / "full", drive_messages(10), storage=storage)
+    bag = tmp_path / "killed"
+    bag.mkdir()
+    (stored,) = [p for p in full.iterdir() if p.suffix in (".db3", ".mcap")]
+    (bag / stored.name).write_bytes(stored.read_bytes())  # what a killed `ros2 bag record` leaves
+    rec, ref = RosRecording(bag), RosRecording(full)
+    assert rec.info.name == "killed" and {t: i.count for t, i in rec.topics.items()} == {"/gps/fix": 10, "/lidar/points": 10}
+    assert (
+        rec.info.notes["metadata"].startswith("the bag folder has no metadata.yaml") and stored.name in rec.info.notes["metadata"]
+    )
+    np.testing.assert_array_equal(rec.pose_track().xy, ref.pose_track().xy)
+    np.testing.assert_array_equal(next(rec.read_scans([9])).points, next(ref.read_scans([9])).points)
+    with console.capture() as cap:
+        assert inspect_recording(bag) is True
+    assert "metadata: the bag folder has no metadata.yaml" in cap.get()
+
+
+def test_bag_folder_without_metadata_yaml_and_several_storage_files_says_what_to_do(tmp_path):
+    bag = tmp_path / "split"
+    bag.mkdir()
+    for name in ("split_0.db3", "split_1.db3"):
+        (bag / name).write_bytes(b"")
+    with pytest.raises(
+        SourceError, match=r"split has no metadata.yaml .* 2 storage files \(split_0.db3, split_1.db3\).*ros2 bag reindex"
+    ):
+        RosRecording(bag)
+    (bag / "split_0.db3").unlink()
+    (bag / "split_1.db3").unlink()
+    with pytest.raises(SourceError, match="folder without metadata.yaml or a .db3 / .mcap storage file"):
+        RosRecording(bag)
 
 
 # -- 3. Odometry of a sensor or wheel frame ----------------------------------------------------------

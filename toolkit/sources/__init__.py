@@ -11,6 +11,16 @@ from .keyframe_csv import ReferenceKeyframeCsv, looks_like_reference_csv
 from .kitti import KittiRawDrive, looks_like_kitti_drive
 
 ROS_SUFFIXES = (".mcap", ".bag", ".db3")
+ROS_STORAGE = (".mcap", ".db3")
+"""What a ROS2 bag folder stores its messages in."""
+
+
+def looks_like_ros(p: Path) -> bool:
+    """An MCAP, a ROS1 bag (``.bag.active`` too: a recording ``rosbag record`` did not close), a ``.db3``, or a
+    ROS2 bag folder (``metadata.yaml``, or only storage files where a killed ``ros2 bag record`` wrote none)."""
+    if p.is_dir():
+        return (p / "metadata.yaml").is_file() or any(c.suffix in ROS_STORAGE for c in p.iterdir() if c.is_file())
+    return p.suffix.lower() in ROS_SUFFIXES or p.name.lower().endswith(".bag.active")
 
 
 @dataclass(frozen=True)
@@ -55,7 +65,7 @@ def open_recording(path: Path | str, options: SourceOptions | dict | None = None
 
     - a KITTI raw drive folder (``…_sync`` with ``oxts/``) → :class:`KittiRawDrive`
     - a reference keyframe CSV (``kitti_XX.csv``) → :class:`ReferenceKeyframeCsv`
-    - ``.mcap``, ROS1 ``.bag``, a ROS2 bag folder (``metadata.yaml``) → the ROS reader
+    - ``.mcap``, ROS1 ``.bag`` (or ``.bag.active``), a ROS2 bag folder → the ROS reader
     """
     o = SourceOptions.coerce(options)
     p = Path(path)
@@ -65,7 +75,7 @@ def open_recording(path: Path | str, options: SourceOptions | dict | None = None
         return KittiRawDrive(p, use_calib=o.use_calib, sensor_height_m=o.sensor_height_m, crs=o.crs)
     if looks_like_reference_csv(p):
         return ReferenceKeyframeCsv(p, crs=o.crs)
-    if p.suffix.lower() in ROS_SUFFIXES or (p.is_dir() and (p / "metadata.yaml").is_file()):
+    if looks_like_ros(p):
         try:
             from .ros.reader import RosRecording
         except ImportError as e:  # pragma: no cover - the ROS reader ships with the package

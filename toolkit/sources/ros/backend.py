@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 from mcap.exceptions import McapError
 
 from ...errors import SourceError, reason
+from .. import ROS_STORAGE
 from .bag1_index import RebuiltIndex, rebuild_index
 from .counts import count_mismatch, storage_counts
 from .damage import (
@@ -724,6 +725,8 @@ def open_backend(path: Path, *, salvage: bool = False) -> Backend:
     """
     if not path.exists():
         raise SourceError(f"{path} does not exist; pass an .mcap file, a ROS1 .bag or a ROS2 bag folder")
+    if path.is_dir() and not (path / "metadata.yaml").exists():
+        return open_unclosed_bag2(path, salvage=salvage)
     fmt = sniff_format(path)
     if fmt == "mcap":
         with path.open("rb") as f:
@@ -764,6 +767,32 @@ def open_backend(path: Path, *, salvage: bool = False) -> Backend:
         return SalvagedBagBackend(path, damage, rebuilt)
     except rosbags_errors().read as e:
         raise open_error(path, fmt, e) from e
+
+
+def open_unclosed_bag2(folder: Path, *, salvage: bool = False) -> Backend:
+    """A ROS2 bag folder without metadata.yaml, which ``ros2 bag record`` writes only when it stops cleanly:
+    its one storage file is read directly (metadata.yaml holds nothing the storage does not: counts and
+    times come from the storage anyway), with a note; several files, whose order only metadata.yaml gives,
+    are refused with what to do."""
+    storage = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix in ROS_STORAGE)
+    if not storage:
+        raise SourceError(
+            f"{folder} is a folder without metadata.yaml or a .db3 / .mcap storage file, so it is not a ROS2 bag; "
+            "pass the bag folder, an .mcap file or a ROS1 .bag file"
+        )
+    if len(storage) > 1:
+        names = ", ".join(p.name for p in storage[:4]) + (", …" if len(storage) > 4 else "")
+        raise SourceError(
+            f"{folder} has no metadata.yaml (its recording was not closed) and {len(storage)} storage files "
+            f"({names}), whose order only metadata.yaml gives; run `ros2 bag reindex {folder}` to write it, or "
+            "ingest the storage files one by one"
+        )
+    backend = open_backend(storage[0], salvage=salvage)
+    backend.notes["metadata"] = (
+        f"the bag folder has no metadata.yaml (a `ros2 bag record` that is killed writes none): read its one "
+        f"storage file {storage[0].name} directly; topics, counts and times are the storage's"
+    )
+    return backend
 
 
 def open_error(path: Path, fmt: str, err: BaseException) -> SourceError:

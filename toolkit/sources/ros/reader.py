@@ -196,6 +196,8 @@ class RosRecording:
             backend.close()
         self._files = files
         name = self.path.name if self.path.is_dir() else self.path.stem
+        if self.path.name.lower().endswith(".bag.active"):  # a recording rosbag record did not close
+            name = self.path.name[: -len(".bag.active")]
         self._info = SourceInfo(name=name, kind=self.kind, notes={"format": self.kind, **backend_notes})
         notes = self._info.notes
         chosen = choose_topics(
