@@ -300,6 +300,29 @@ def test_cut_off_ros1_bag_is_refused_and_salvage_keeps_its_complete_chunks(tmp_p
         )
 
 
+@pytest.mark.parametrize("how", ["cut at half", "never closed"])
+def test_real_rosbag_recording_salvaged_keeps_its_complete_chunks(tmp_path, how):
+    """A bag written by ROS's own rosbag (a Husky: IMU, odometry, GNSS), whose chunks carry their connection
+    records as rosbag writes them, cut off or with its index gone."""
+    real = shared_path("realdata", "ros1_husky_imu_odom_navsatfix", "test1.bag")
+    path = tmp_path / "husky.bag"
+    if how == "cut at half":
+        data = real.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
+    else:
+        unclosed(real, path)
+    messages = salvaged(path)
+    chunks = chunk_messages(real)
+    whole = [c for c in chunks if c <= set(messages)]
+    assert set(messages) == set().union(*whole) and (len(whole) == len(chunks)) == (how == "never closed")
+    from rosbags.rosbag1 import Reader
+
+    with Reader(real) as r:
+        assert all(messages[(c.topic, t)] == bytes(raw) for c, t, raw in r.messages() if (c.topic, t) in messages)
+    rec = RosRecording(path, salvage=True)
+    assert len(rec.pose_track()) == rec.topics["/fix"].count > 0
+
+
 def test_ros1_recording_never_closed_is_salvaged_whole(tmp_path):
     full = ros1_bag(tmp_path, "lz4")
     path = unclosed(full, tmp_path / "rec.bag.active")
