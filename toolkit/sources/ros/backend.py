@@ -309,7 +309,18 @@ class RosbagsBackend(Backend):
             self.files = [path]
         # Bags written before ROS2 Iron carry no type definitions; Humble's are the common ones.
         self._reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+        self._chunks: McapChunks | None | Literal[False] = False  # False: not looked at yet
+        self._refs: dict[int, Any] = {}
+        self.interleaved = self.kind != "rosbag2-sqlite3"
         self._reader.open()
+        try:
+            self._describe()
+        except BaseException:  # a bag that opens but cannot be described keeps no file open
+            self.close()
+            raise
+
+    def _describe(self) -> None:
+        """Topics, counts and time span from the open reader (and, for ROS 2 bags, their storage)."""
         self._by_topic: dict[str, list[Any]] = {}
         for c in self._reader.connections:
             self._by_topic.setdefault(c.topic, []).append(c)
@@ -320,11 +331,8 @@ class RosbagsBackend(Backend):
         if self._reader.message_count:
             self.start_ns = int(self._reader.start_time)
             self.end_ns = int(self._reader.end_time) - 1
-        if fmt in ("rosbag2", "db3"):
+        if self._fmt in ("rosbag2", "db3"):
             self._count_storage()
-        self.interleaved = self.kind != "rosbag2-sqlite3"
-        self._chunks: McapChunks | None | Literal[False] = False  # False: not looked at yet
-        self._refs: dict[int, Any] = {}
 
     def _count_storage(self) -> None:
         """Counts and time span of a ROS 2 bag from its storage (sqlite3 rows, MCAP statistics) instead of
