@@ -5,7 +5,8 @@ from __future__ import annotations
 import functools
 import math
 import sys
-from typing import Callable, NoReturn, TypeVar
+from pathlib import Path
+from typing import Callable, Iterable, NoReturn, TypeVar
 
 import typer
 from rich.console import Console
@@ -39,6 +40,14 @@ def fail(message: str, code: int = 1) -> NoReturn:
     """Print ``message`` as one line on stderr and exit with ``code``."""
     err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
+
+
+def require_paths(paths: Iterable[Path], what: str) -> None:
+    """Refuse the first path that does not exist, in one line naming it and ``what`` it should be — before a
+    command imports its libraries, so a mistyped path is refused at once."""
+    for p in paths:
+        if not p.exists():
+            fail(f"{p} does not exist; pass {what}")
 
 
 def user_errors(fn: F) -> F:

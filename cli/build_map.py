@@ -8,8 +8,6 @@ from typing import Annotated, Optional
 import typer
 from rich.markup import escape
 
-from topotraj.toolkit.maps import build_map, parse_latlon, write_map
-
 from ._common import console, user_errors
 
 
@@ -53,6 +51,8 @@ def build_map_command(
     ] = None,
 ) -> None:
     """Import clicked waypoints, project them to UTM, densify to --spacing metres and write one map file."""
+    from topotraj.toolkit.maps import build_map, parse_latlon, write_map
+
     start = parse_latlon(route_from, "--from") if route_from is not None else None
     end = parse_latlon(route_to, "--to") if route_to is not None else None
     topomap = build_map(inputs, spacing_m=spacing, crs=crs, route_from=start, route_to=end)

@@ -15,18 +15,6 @@ from typing import TYPE_CHECKING
 import typer
 from rich.table import Table
 
-from topotraj.models.config import load_config
-from topotraj.models.nonlearned import NONLEARNED
-from topotraj.toolkit.eval.evaluate import EvalConfig, find_eval_stores
-from topotraj.toolkit.eval.pictures import PicturedModel, write_pictures
-from topotraj.toolkit.eval.plots import offset_plot
-from topotraj.toolkit.eval.report import build_report, write_report, write_rows_csv
-from topotraj.toolkit.export.recording import export_results
-from topotraj.toolkit.ingest import IngestOptions, ingest_recording
-from topotraj.toolkit.maps.build import build_map
-from topotraj.toolkit.maps.io import load_map, write_map
-from topotraj.toolkit.synth.synthesise import SynthRequest, synthesise
-
 from ._common import console, positive, user_errors
 from .evaluate import comparison_table, run_eval, short_names
 from .progress import stage_bars
@@ -68,8 +56,15 @@ def demo_command(
 ) -> None:
     """Synthesise a training and a test drive with their clicked maps, build-map → ingest → train lite →
     eval against const-vel and route (route offsets 0 and 1 m) → reports, pictures, plot and MCAP."""
+    from topotraj.models.config import load_config
+    from topotraj.models.nonlearned import NONLEARNED
     from topotraj.models.predictor import open_predictor
     from topotraj.models.training.run import TrainRequest
+    from topotraj.toolkit.eval.evaluate import EvalConfig, find_eval_stores
+    from topotraj.toolkit.eval.pictures import PicturedModel, write_pictures
+    from topotraj.toolkit.eval.plots import offset_plot
+    from topotraj.toolkit.eval.report import build_report, write_report, write_rows_csv
+    from topotraj.toolkit.export.recording import export_results
 
     started = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
@@ -129,6 +124,11 @@ def demo_command(
 
 def _drive(out: Path, role: str, seed: int, length_m: float) -> Path:
     """Synthesise one drive with its clicks, build its map and ingest it; returns the store folder."""
+    from topotraj.toolkit.ingest import IngestOptions, ingest_recording
+    from topotraj.toolkit.maps.build import build_map
+    from topotraj.toolkit.maps.io import load_map, write_map
+    from topotraj.toolkit.synth.synthesise import SynthRequest, synthesise
+
     step = 1 if role == "train" else 2
     with stage_bars(f"synth {role}") as progress:
         paths = synthesise(

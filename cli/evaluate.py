@@ -10,25 +10,17 @@ import typer
 from rich.table import Table
 
 from topotraj.models.nonlearned import NONLEARNED
-from topotraj.toolkit.eval.evaluate import (
-    EvalConfig,
-    PerturbMode,
-    RecordingResult,
-    evaluate_store,
-    find_eval_stores,
-    load_batch,
-)
-from topotraj.toolkit.eval.metrics import Variant
-from topotraj.toolkit.eval.pictures import SELECTIONS, PicturedModel, Selection, write_pictures
-from topotraj.toolkit.eval.plots import offset_plot
-from topotraj.toolkit.eval.report import HEADLINE, build_comparison, build_report, write_report, write_rows_csv
-from topotraj.toolkit.shards.store import ShardStore
 
 from ._common import console, fail, user_errors
 from .progress import make_progress
 
-if TYPE_CHECKING:  # torch is imported by the commands that need it, not by every topotraj start
+if TYPE_CHECKING:  # torch, zarr, matplotlib are imported by the command, not by every topotraj start
     from topotraj.models.predictor import NamedPredictor
+    from topotraj.toolkit.eval.evaluate import EvalConfig, RecordingResult
+    from topotraj.toolkit.shards.store import ShardStore
+
+SELECT_HELP = "worst | best | random"
+"""toolkit.eval.pictures.SELECTIONS, written out for the help (tests/test_cli_startup.py checks that they agree)."""
 
 
 MAX_OFFSET_M = 50.0
@@ -49,6 +41,8 @@ def floats(text: str, flag: str) -> tuple[float, ...]:
 
 def level_table(title: str, levels: list[dict]) -> Table:
     """One predictor: a row per route offset, a column per headline metric (mean ± std over repeats)."""
+    from topotraj.toolkit.eval.report import HEADLINE
+
     keys = [k for k in HEADLINE if levels and k in levels[0]["mean"]]
     t = Table(title=title)
     t.add_column("route offset (m)")
@@ -61,6 +55,8 @@ def level_table(title: str, levels: list[dict]) -> Table:
 
 def comparison_table(title: str, reports: list[dict]) -> Table:
     """Several predictors: a row per (offset, predictor), the best FDE / minADE₁ / HitRate₁ in bold."""
+    from topotraj.toolkit.eval.report import HEADLINE
+
     keys = [k for k in HEADLINE if any(k in r["metrics"] for r in reports)]
     t = Table(title=title)
     t.add_column("route offset (m)")
@@ -127,9 +123,7 @@ def eval_command(
         help="Write a picture per chosen sample into this folder (BEV, route, ground truth, every predictor's modes).",
     ),
     samples: int = typer.Option(12, "--samples", help="With --pictures: how many samples."),
-    select: str = typer.Option(
-        "worst", "--select", help=f"With --pictures: {' | '.join(SELECTIONS)} by the first --model's FDE."
-    ),
+    select: str = typer.Option("worst", "--select", help=f"With --pictures: {SELECT_HELP} by the first --model's FDE."),
     export_mcap: Optional[Path] = typer.Option(
         None,
         "--export-mcap",
@@ -144,7 +138,7 @@ def eval_command(
     batch_size: int = typer.Option(64, "--batch-size", min=1, help="For trained models: samples per inference batch."),
 ) -> None:
     """Evaluate predictors on labelled stores and print a table per recording and overall."""
-    from topotraj.models.predictor import open_predictor
+    from topotraj.toolkit.eval.pictures import SELECTIONS
 
     if metric not in ("paper", "aligned"):
         fail(f"--metric must be paper or aligned (got {metric!r})")
@@ -165,6 +159,15 @@ def eval_command(
         fail(f"--samples must be at least 1 (got {samples})")
     if with_lidar and export_mcap is None:
         fail("--with-lidar adds scans to the MCAP export; pass --export-mcap FILE too")
+    if not data.exists():
+        fail(f"{data} does not exist; pass a store or the output folder of topotraj ingest")
+    from topotraj.models.predictor import open_predictor
+    from topotraj.toolkit.eval.evaluate import EvalConfig, PerturbMode, find_eval_stores
+    from topotraj.toolkit.eval.metrics import Variant
+    from topotraj.toolkit.eval.pictures import PicturedModel, Selection, write_pictures
+    from topotraj.toolkit.eval.plots import offset_plot
+    from topotraj.toolkit.eval.report import build_comparison, build_report, write_report, write_rows_csv
+
     names = [n for s in split or [] for n in s.split(",") if n]
     config = EvalConfig(
         levels_m=floats(perturb, "--perturb"),
@@ -226,6 +229,8 @@ def short_names(predictors: list[NamedPredictor]) -> list[str]:
 def run_eval(stores: list[ShardStore], predictors: list[NamedPredictor], config: EvalConfig) -> list[list[RecordingResult]]:
     """results[p][s]: predictor p on store s; each store's samples are read once for all predictors.
     A progress bar per predictor counts samples predicted (over every offset and repeat)."""
+    from topotraj.toolkit.eval.evaluate import evaluate_store, load_batch
+
     per_store = sum(1 if lv == 0 else config.repeats for lv in config.levels_m)
     results: list[list[RecordingResult]] = [[] for _ in predictors]
     total = sum(_samples(s) for s in stores) * per_store

@@ -3,28 +3,17 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import List, Optional
+from typing import TYPE_CHECKING, List, Optional
 
 import typer
 from rich.markup import escape
-from rich.progress import TaskID
 from rich.table import Table
 
-from topotraj.toolkit.ingest import IngestFailure, IngestOptions, IngestResult, ingest_many
-from topotraj.toolkit.labels.samples import LabelParams
-from topotraj.toolkit.maps.build import resolve_crs
-from topotraj.toolkit.maps.io import load_map
-from topotraj.toolkit.maps.topomap import TopoMap
-from topotraj.toolkit.relabel import relabel_store
-from topotraj.toolkit.shards.store import find_stores
-from topotraj.toolkit.sources import SourceOptions
-
-from ._common import console, err_console, fail, finite, positive, user_errors
+from ._common import console, err_console, fail, finite, positive, require_paths, user_errors
 from .progress import make_progress, stage_bars
 
-
-def _label_params(spacing: float, include_current: bool) -> LabelParams:
-    return LabelParams(keyframe_spacing_m=spacing, include_current=include_current)
+if TYPE_CHECKING:
+    from topotraj.toolkit.maps.topomap import TopoMap
 
 
 @user_errors
@@ -77,16 +66,26 @@ def ingest_command(
     ),
 ) -> None:
     """Turn recordings into labelled shard stores (zarr v3)."""
-    crs = resolve_crs(crs) if crs else None
     map_paths = map_paths or []
     if len(map_paths) not in (0, 1, len(sources)):
         fail(
             f"give --map once (for every recording) or once per recording; got {len(map_paths)} maps for {len(sources)} recordings"
         )
+    require_paths(sources, "a recording: a KITTI raw drive folder, a keyframe CSV, .mcap, .bag or a ROS2 bag folder")
+    require_paths(map_paths, "a map (topotraj build-map output) or a click file")
+    from rich.progress import TaskID
+
+    from topotraj.toolkit.ingest import IngestFailure, IngestOptions, IngestResult, ingest_many
+    from topotraj.toolkit.labels.samples import LabelParams
+    from topotraj.toolkit.maps.build import resolve_crs
+    from topotraj.toolkit.maps.io import load_map
+    from topotraj.toolkit.sources import SourceOptions
+
+    crs = resolve_crs(crs) if crs else None
     loaded: list[TopoMap | None] = [load_map(m) for m in map_paths]
     maps = loaded * len(sources) if len(loaded) == 1 else (loaded or [None] * len(sources))
     options = IngestOptions(
-        labels=_label_params(keyframe_spacing, include_current),
+        labels=LabelParams(keyframe_spacing_m=keyframe_spacing, include_current=include_current),
         overwrite=overwrite,
         lidar=not no_lidar,
         source_options=SourceOptions(
@@ -150,6 +149,12 @@ def label_command(
     ),
 ) -> None:
     """Recompute the labels of existing stores from their stored poses (the recordings are not read)."""
+    require_paths([data], "a store or the output folder of topotraj ingest")
+    require_paths([map_path], "a map (topotraj build-map output) or a click file")
+    from topotraj.toolkit.maps.io import load_map
+    from topotraj.toolkit.relabel import relabel_store
+    from topotraj.toolkit.shards.store import find_stores
+
     topomap = load_map(map_path)
     stores = find_stores(data)
     if not stores:

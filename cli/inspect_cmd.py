@@ -4,25 +4,26 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
-import numpy as np
 import typer
 from rich.markup import escape
 from rich.table import Table
 
 from topotraj.schemas import errors as schema_errors
 from topotraj.toolkit.errors import StoreError
-from topotraj.toolkit.maps._common import parse_json
-from topotraj.toolkit.shards.layout import PARTIAL_SUFFIX
-from topotraj.toolkit.shards.store import ShardStore, describe_partial, find_stores
-from topotraj.toolkit.shards.verify import has_checksums, verify_store
-from topotraj.toolkit.sources import SourceOptions, open_recording
 
 from ._common import console, err_console, fail, user_errors
 
+if TYPE_CHECKING:  # numpy, zarr and the readers are imported by the functions that use them
+    import numpy as np
+
+    from topotraj.toolkit.shards.store import ShardStore
+
 
 def _span(t_ns: np.ndarray) -> str:
+    import numpy as np
+
     if len(t_ns) == 0:
         return "empty"
     start = str(np.datetime64(int(t_ns[0]), "ns"))[:23]
@@ -31,6 +32,8 @@ def _span(t_ns: np.ndarray) -> str:
 
 def verify_problems(path: Path) -> bool:
     """``--verify``: read every chunk of every array; one red line per problem. True when intact."""
+    from topotraj.toolkit.shards.verify import verify_store
+
     problems = verify_store(path)
     for p in problems:
         console.print(f"[red]verify:[/] {escape(f'{path}: {p}')}", soft_wrap=True)
@@ -40,12 +43,16 @@ def verify_problems(path: Path) -> bool:
 
 
 def _integrity(store: ShardStore) -> str:
+    from topotraj.toolkit.shards.verify import has_checksums
+
     if all(has_checksums(store.array(n).zarr_array) for n in store.names()) and store.checked:
         return "crc32c on every chunk and shard index; every chunk stored"
     return "[yellow]no chunk checksums[/] (written before topotraj checked them; still readable — re-ingest to add them)"
 
 
 def inspect_store(path: Path) -> bool:
+    from topotraj.toolkit.shards.store import ShardStore
+
     store = ShardStore(path)
     for note in store.notes:
         console.print(f"[yellow]note:[/] {escape(note)}")
@@ -94,6 +101,7 @@ def inspect_store(path: Path) -> bool:
 
 
 def inspect_map(path: Path) -> bool:
+    from topotraj.toolkit.maps._common import parse_json
     from topotraj.toolkit.maps.io import read_map
 
     doc = parse_json(path.read_bytes(), path, "rebuild it with topotraj build-map")
@@ -113,6 +121,10 @@ def inspect_map(path: Path) -> bool:
 
 def inspect_recording(path: Path) -> bool:
     """Print what a recording holds; False (exit 1) where part of it is lost (a cut-off or corrupt MCAP)."""
+    import numpy as np
+
+    from topotraj.toolkit.sources import SourceOptions, open_recording
+
     rec = open_recording(path, SourceOptions(salvage=True))  # shown as far as it is readable
     if rec.info.kind.startswith(("mcap", "rosbag")):
         return inspect_ros(path)
@@ -184,8 +196,11 @@ def inspect_ros(path: Path) -> bool:
 
 def write_preview(store_path: Path, out: Path, count: int) -> Path:
     """A PNG of ``count`` samples spread over the store: BEV, route (blue), ground truth (red), past (grey)."""
+    import numpy as np
+
     from topotraj.toolkit.eval.render import mosaic, sample_panel, write_png
     from topotraj.toolkit.grid import BevGrid
+    from topotraj.toolkit.shards.store import ShardStore
 
     store = ShardStore(store_path)
     if not store.attrs.get("labelled") and not store.has_bev:
@@ -228,6 +243,9 @@ def inspect_command(
     """Summarise a store, a map or a recording and validate it against its schema."""
     if not path.exists():
         fail(f"{path} does not exist")
+    from topotraj.toolkit.shards.layout import PARTIAL_SUFFIX
+    from topotraj.toolkit.shards.store import describe_partial, find_stores
+
     ok = True
     if path.name.endswith(PARTIAL_SUFFIX) and path.is_dir():
         fail(describe_partial(path))

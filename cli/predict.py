@@ -9,18 +9,17 @@ import typer
 
 from topotraj.models.nonlearned import NONLEARNED
 from topotraj.toolkit.errors import StoreError
-from topotraj.toolkit.ingest import IngestOptions, ingest_recording
-from topotraj.toolkit.maps.io import load_map
-from topotraj.toolkit.predict import FORMATS, header, open_sink, predict_store
-from topotraj.toolkit.shards.layout import STORE_SUFFIX
-from topotraj.toolkit.shards.store import ShardStore
-from topotraj.toolkit.sources import SourceOptions
 
 from ._common import console, fail, user_errors
 from .progress import make_progress, stage_bars
 
-if TYPE_CHECKING:  # torch is imported by the commands that need it, not by every topotraj start
+if TYPE_CHECKING:  # torch, zarr and the readers are imported by the command, not by every topotraj start
     from topotraj.models.predictor import NamedPredictor
+    from topotraj.toolkit.shards.store import ShardStore
+    from topotraj.toolkit.sources import SourceOptions
+
+SUFFIXES = ".zarr | .csv | .json"
+"""toolkit.predict.FORMATS, written out for the help (tests/test_cli_startup.py checks that they agree)."""
 
 
 @user_errors
@@ -32,7 +31,7 @@ def predict_command(
     map_path: Optional[Path] = typer.Option(
         None, "--map", help="Topometric map (build-map output or a click file); for a labelled store its own map is the default."
     ),
-    out: Path = typer.Option(..., "-o", "--out", help=f"Predictions file: {' | '.join(FORMATS)} by its suffix."),
+    out: Path = typer.Option(..., "-o", "--out", help=f"Predictions file: {SUFFIXES} by its suffix."),
     export_mcap: Optional[Path] = typer.Option(None, "--export-mcap", help="Also write the predictions as an MCAP for Foxglove."),
     with_lidar: bool = typer.Option(False, "--with-lidar", help="With --export-mcap: add each keyframe's LiDAR scan."),
     work: Optional[Path] = typer.Option(
@@ -46,7 +45,7 @@ def predict_command(
     batch_size: int = typer.Option(64, "--batch-size", min=1, help="Keyframes per inference batch."),
 ) -> None:
     """Predict the path ahead at every keyframe, also the last ones that have no future yet."""
-    from topotraj.models.predictor import open_predictor
+    from topotraj.toolkit.predict import FORMATS
 
     if out.suffix not in FORMATS:
         fail(f"-o {out}: predictions are written as {', '.join(FORMATS)}; pick one of these suffixes")
@@ -54,6 +53,15 @@ def predict_command(
         fail("--with-lidar adds scans to the MCAP export; pass --export-mcap FILE too")
     if not source.exists():
         fail(f"{source} does not exist; pass a recording or a store (*.zarr)")
+    if map_path is not None and not map_path.exists():
+        fail(f"{map_path} does not exist; pass a map (topotraj build-map output) or a click file")
+    from topotraj.models.predictor import open_predictor
+    from topotraj.toolkit.maps.io import load_map
+    from topotraj.toolkit.predict import header, open_sink, predict_store
+    from topotraj.toolkit.shards.layout import STORE_SUFFIX
+    from topotraj.toolkit.shards.store import ShardStore
+    from topotraj.toolkit.sources import SourceOptions
+
     predictor = open_predictor(model, device, batch_size)
     is_store = source.name.endswith(STORE_SUFFIX) and (source / "zarr.json").is_file()
     if map_path is None:
@@ -102,6 +110,8 @@ def predict_command(
 
 
 def _store_map(store: Path) -> Path | None:
+    from topotraj.toolkit.shards.store import ShardStore
+
     attrs = ShardStore(store).attrs.get("map") or {}
     path = Path(attrs.get("path", "")) if attrs.get("path") else None
     return path if path is not None and path.exists() else None
@@ -109,6 +119,9 @@ def _store_map(store: Path) -> Path | None:
 
 def _ingest(source: Path, work: Path, predictor: NamedPredictor, source_options: SourceOptions) -> ShardStore:
     """Ingest ``source`` (BEV, no labels) on the model's grid and keyframe spacing."""
+    from topotraj.toolkit.ingest import IngestOptions, ingest_recording
+    from topotraj.toolkit.shards.store import ShardStore
+
     options = IngestOptions(source_options=source_options)
     if predictor.learned is not None:
         options = IngestOptions(grid=predictor.learned.grid, labels=predictor.learned.params, source_options=source_options)

@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal, Optional, cast
+from typing import TYPE_CHECKING, Literal, Optional, cast
 
 import typer
 from rich.markup import escape
 
-from topotraj.toolkit.synth.kitti_sim import write_kitti_sim
-from topotraj.toolkit.synth.synthesise import FORMATS, Format, SynthRequest, synthesise
-
 from ._common import console, fail, positive, user_errors
 from .progress import stage_bars
+
+if TYPE_CHECKING:  # the renderer (numpy, zarr, the writers) is imported by the commands
+    from topotraj.toolkit.synth.synthesise import Format
 
 synth_app = typer.Typer(
     help="Write synthetic recordings (KITTI raw, MCAP, ROS1 bag) with a ray-cast LiDAR, plus noisy clicked maps.",
@@ -39,13 +39,19 @@ def synth_command(
     ),
     every: int = typer.Option(1, "--every", help="Synthesise LiDAR only for every k-th frame."),
     keyframes: bool = typer.Option(False, "--keyframes", help="Synthesise LiDAR only for the ≥ 2 m keyframes."),
-    name: str = typer.Option("synth", "--name", help="File stem of the MCAP/bag and click files."),
+    name: str = typer.Option(
+        "synth",
+        "--name",
+        help="Names the files: <name>_ros2.mcap, clicks/<name>_hmi.csv, kitti/<date>/<date>_drive_<name>-<seed>_sync.",
+    ),
 ) -> None:
     """Render one recording (see also: topotraj synth kitti-sim)."""
     if ctx.invoked_subcommand is not None:
         return
     if out is None:
         fail("--out is required: the folder the recording is written to")
+    from topotraj.toolkit.synth.synthesise import FORMATS, SynthRequest, synthesise
+
     names = FORMATS if fmt == "all" else tuple(f.strip() for f in fmt.split(",") if f.strip())
     bad = [f for f in names if f not in FORMATS]
     if bad or not names:
@@ -76,7 +82,7 @@ def synth_command(
     )
 
 
-@synth_app.command("kitti-sim")
+@synth_app.command("kitti-sim", epilog="Example: topotraj synth kitti-sim --out kitti-sim/ --sequences 08,09,10")
 @user_errors
 def kitti_sim_command(
     out: Path = typer.Option(..., "--out", help="Output folder (a KITTI raw root: <date>/<drive>_sync)."),
@@ -87,6 +93,8 @@ def kitti_sim_command(
     seed: int = typer.Option(0, "--seed", min=0, help="World seed."),
 ) -> None:
     """LiDAR for the seven shared KITTI drives along their real OXTS, next to their real clicked maps."""
+    from topotraj.toolkit.synth.kitti_sim import write_kitti_sim
+
     seqs = [s.strip() for s in sequences.split(",") if s.strip()]
     with stage_bars("kitti-sim") as progress:
         manifest = write_kitti_sim(out, shared, seqs, keyframes_only=not all_frames, every=every, seed=seed, progress=progress)

@@ -7,14 +7,27 @@ from pathlib import Path
 from typing import TYPE_CHECKING, List, Optional
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from topotraj.models.config import MODEL_NAMES, PROFILES, load_config
+from topotraj.models.config import PROFILES
+from topotraj.models.zoo.registry import MODEL_NAMES, MODELS
 
 from ._common import console, err_console, user_errors
 
 if TYPE_CHECKING:  # torch is imported by the commands that need it, not by every topotraj start
     from topotraj.models.training.run import TrainRequest, TrainResult
+
+
+def train_epilog() -> str:
+    """Examples and the models of the registry, one a paragraph (the epilog of ``topotraj train --help``)."""
+    return "\n\n".join(
+        [
+            "Examples:",
+            "topotraj train --data shards/ --val val_shards/ --out runs/lite",
+            "topotraj train --data shards/ --out runs/mtp --model mtp --epochs 30 --set train.threads=1",
+            "Models (--model):",
+            *(f"{e.name}: {e.description}" for e in MODELS.values()),
+        ]
+    )
 
 
 @user_errors
@@ -26,7 +39,7 @@ def train_command(
     ),
     config: str = typer.Option("lite", "--config", help=f"A shipped profile ({' | '.join(PROFILES)}) or a TOML file."),
     model: Optional[str] = typer.Option(
-        None, "--model", help=f"Model name: {' | '.join(MODEL_NAMES)} (default: the config's, topotraj)."
+        None, "--model", help=f"Model name: {' | '.join(MODEL_NAMES)} (default: the config's, topotraj); listed below."
     ),
     epochs: Optional[int] = typer.Option(None, "--epochs", help="Epochs of the schedule (overrides train.epochs)."),
     until: Optional[int] = typer.Option(
@@ -40,6 +53,7 @@ def train_command(
     device: str = typer.Option("cpu", "--device", help="cpu | cuda (| cuda:N)."),
 ) -> None:
     """Train a model on labelled LiDAR stores; every epoch writes checkpoints/last.pt (and best.pt)."""
+    from topotraj.models.config import load_config
     from topotraj.models.training.run import TrainRequest
 
     sets = list(overrides or [])
@@ -56,6 +70,8 @@ def train_command(
 
 def train_with_bars(req: TrainRequest) -> TrainResult:
     """``train(req)`` with a progress bar per epoch and a line per finished epoch (rank 0 only)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
     from topotraj.models.training.run import train
 
     cfg, out = req.cfg, req.out

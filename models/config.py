@@ -15,7 +15,7 @@ import sys
 from dataclasses import asdict, dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Literal, Sequence
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -24,28 +24,24 @@ else:  # pragma: no cover
 
 from topotraj.schemas import errors as schema_errors
 from topotraj.toolkit.errors import ConfigError, read_text
-from topotraj.toolkit.grid import BevGrid
+
+if TYPE_CHECKING:  # only annotations: the CLI imports this module at start, without numpy
+    from topotraj.toolkit.eval.metrics import Variant
+    from topotraj.toolkit.grid import BevGrid
 
 PROFILES = ("paper", "lite")
 
-MODEL_NAMES = (
-    "topotraj",
-    "heatmap-only",
-    "topotraj-t0",
-    "topotraj-t1",
-    "topotraj-t2",
-    "topotraj-t3",
-    "mtp",
-    "multipath",
-    "covernet",
-)
+# The choices of string-valued keys; schemas/train-config.schema.json lists the same (tests/test_registry.py checks).
+MultipathLoss = Literal["mtp", "gmm"]
+AmpMode = Literal["auto", "bf16", "fp16", "off"]
+ChannelsLast = Literal["auto", "on", "off"]
 
 
 @dataclass(frozen=True)
 class ModelConfig:
     """Architecture (SPEC §5–6). Widths are channels; the defaults are the paper's."""
 
-    name: str = "topotraj"
+    name: str = "topotraj"  # a name of models/zoo/registry.py (the schema's enum lists the same)
     past_channel: bool = False  # beyond the paper: the past trajectory as a 5th input channel
     stem_channels: int = 32
     stem_stride: int = 1
@@ -65,7 +61,7 @@ class ModelConfig:
     fc_hidden: int = 4096
     modes: int = 3
     mtp_angle_deg: float = 5.0
-    multipath_loss: str = "mtp"  # "mtp": the reference (MTP loss on anchor + offset); "gmm": nearest anchor + Gaussian NLL
+    multipath_loss: MultipathLoss = "mtp"  # "mtp": the reference (MTP loss on anchor + offset); "gmm": nearest anchor + Gaussian NLL
     covernet_epsilon_m: float = 0.5
     covernet_trajset: str = ""  # a .npy (S, T, 2) to load instead of building the set from the training GT
     covernet_top: int = 5
@@ -88,17 +84,26 @@ class TrainConfig:
     grad_clip: float = 10.0
     seed: int = 0
     workers: int = 0
-    amp: str = "auto"  # auto (bf16 on CUDA, off on CPU) | bf16 | fp16 | off
-    channels_last: str = "auto"  # auto (on CUDA) | on | off
+    amp: AmpMode = "auto"  # auto (bf16 on CUDA, off on CPU) | bf16 | fp16 | off
+    channels_last: ChannelsLast = "auto"  # auto (on CUDA) | on | off
     threads: int = 0  # torch intra-op threads; 0 leaves torch's default
-    val_metric: str = "paper"
+    val_metric: Variant = "paper"  # the aligned-distance variant of validation FDE
     val_batch_size: int = 64
+
+
+REFERENCE_ROUTE_SHIFT_M = 1.5625
+"""Reference-equivalent route shift: it drew ±0.25 m, divided by the 0.16 m cell (pixels) and added
+that to metric coordinates, so the shift it trained with was ±0.25 / 0.16 = ±1.5625 m (SPEC §7)."""
 
 
 @dataclass(frozen=True)
 class AugmentConfig:
+    """SPEC §7 augmentations (also the loader's ``models.data.Augment``). ``flip_p``: probability of a
+    left-right flip of everything; ``route_shift_m``: the route alone is shifted along ego x by a constant
+    uniform in ±this."""
+
     flip_p: float = 0.5
-    route_shift_m: float = 1.5625  # the reference's ±0.25 "m" that its unit slip made ±1.5625 m (SPEC §7)
+    route_shift_m: float = REFERENCE_ROUTE_SHIFT_M
 
 
 @dataclass(frozen=True)

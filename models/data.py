@@ -25,7 +25,6 @@ Each item is a dict of numpy arrays (ego metres, x right, y forward):
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Sequence
 
@@ -33,6 +32,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
+from topotraj.models.config import AugmentConfig
 from topotraj.toolkit.errors import ConfigError, StoreError
 from topotraj.toolkit.grid import BevGrid
 from topotraj.toolkit.labels.rasters import heatmaps, route_mask, trajectory_mask
@@ -41,19 +41,9 @@ from topotraj.toolkit.labels.samples import LabelParams
 from topotraj.toolkit.shards.layout import SAMPLES_PER_SHARD
 from topotraj.toolkit.shards.store import ShardStore, find_stores
 
-REFERENCE_ROUTE_SHIFT_M = 1.5625
-"""Reference-equivalent route shift: it drew ±0.25 m, divided by the 0.16 m cell (pixels) and added
-that to metric coordinates, so the shift it trained with was ±0.25 / 0.16 = ±1.5625 m (SPEC §7)."""
-
-
-@dataclass(frozen=True)
-class Augment:
-    """SPEC §7 augmentations. ``flip_p``: probability of a left-right flip of everything;
-    ``route_shift_m``: the route alone is shifted along ego x by a constant uniform in ±this."""
-
-    flip_p: float = 0.5
-    route_shift_m: float = REFERENCE_ROUTE_SHIFT_M
-
+Augment = AugmentConfig
+"""The SPEC §7 augmentations: the config's ``[augment]`` section itself (one definition of the numbers);
+``cfg.augment`` is what training passes."""
 
 NO_AUGMENT = Augment(flip_p=0.0, route_shift_m=0.0)
 

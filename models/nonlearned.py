@@ -11,8 +11,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from topotraj.toolkit.eval.prediction import Prediction
-from topotraj.toolkit.geo import interpolate_at
-from topotraj.toolkit.labels.rasters import join_past_future
 
 
 @dataclass(frozen=True)
@@ -65,6 +63,9 @@ def follow_route(route_past: np.ndarray, route: np.ndarray, spacing: WaypointSpa
         route_past: (B, R, 2) route behind the matched vertex, nearest first, NaN-padded.
         route: (B, R, 2) route from the matched vertex forward, NaN-padded.
     """
+    from topotraj.toolkit.geo import interpolate_at  # here: the CLI lists NONLEARNED at start, without pyproj and cv2
+    from topotraj.toolkit.labels.rasters import join_past_future
+
     out = np.zeros((len(route), spacing.count, 2))
     for b in range(len(route)):  # R ≤ 100 points each; the per-sample work is a projection
         behind = route_past[b][~np.isnan(route_past[b]).any(axis=1)]

@@ -17,6 +17,7 @@ from topotraj.models.config import check_grid, load_config
 from topotraj.models.data import NO_AUGMENT, TrajectoryDataset, collate, to_model_input
 from topotraj.models.training.run import TrainingInterrupted, TrainRequest, train
 from topotraj.models.zoo import build_model
+from topotraj.models.zoo.registry import MODEL_NAMES
 from topotraj.schemas import errors as schema_errors
 from topotraj.toolkit.errors import ConfigError
 from topotraj.toolkit.grid import BevGrid
@@ -199,10 +200,7 @@ def test_two_process_ddp_on_gloo(stores, tmp_path):
 # -- the CLI, every model --------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(
-    "name",
-    ["topotraj", "heatmap-only", "topotraj-t0", "topotraj-t1", "topotraj-t2", "topotraj-t3", "mtp", "multipath", "covernet"],
-)
+@pytest.mark.parametrize("name", MODEL_NAMES)
 def test_every_model_trains_and_evaluates_through_the_cli(stores, tmp_path, name):
     run = tmp_path / name
     sets = sum((["--set", s] for s in FAST), [])

@@ -327,7 +327,7 @@ def train(
             if env.is_main:
                 if val_paths:
                     vt = time.perf_counter()
-                    row.update(validate(predictor, val_paths, cfg.train.val_metric))  # type: ignore[arg-type]
+                    row.update(validate(predictor, val_paths, cfg.train.val_metric))
                     row["val_seconds"] = time.perf_counter() - vt
                 score = row.get("val_FDE")
                 improved = score is not None and (best is None or score < best)

@@ -3,9 +3,19 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from topotraj.toolkit.eval.metrics import Variant, aligned_distance
+
+
+@dataclass
+class FitData:
+    """What a model may be fit on before training: the training ground truth (N, T, 2) ego metres."""
+
+    future: np.ndarray
+    seed: int = 0
 
 
 def kmeans_anchors(trajs: np.ndarray, k: int = 3, seed: int = 0, iterations: int = 100) -> np.ndarray:

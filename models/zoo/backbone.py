@@ -15,6 +15,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from topotraj.models.config import Config
 from topotraj.toolkit.errors import ConfigError
 
 EXPANSION = 4
@@ -140,3 +141,16 @@ def check_stride(backbone: PixorFPN, target_scale: float, where: str = "the mode
             f"{backbone.levels} FPN levels) but the stores' targets are at 1/{want} scale (target_scale {target_scale}); "
             f"use stem_stride 1, 2 or 4 with 3, 4 or 5 FPN levels"
         )
+
+
+def input_channels(cfg: Config) -> int:
+    """4 (BEV ⊕ route mask), 5 with the past channel."""
+    return 5 if cfg.model.past_channel else 4
+
+
+def backbone_from_config(cfg: Config, target_scale: float) -> PixorFPN:
+    """The config's backbone, checked to land on the stores' target scale (what every builder starts from)."""
+    m = cfg.model
+    backbone = PixorFPN(input_channels(cfg), m.stem_channels, m.stem_stride, m.blocks, m.planes, m.fpn_channels)
+    check_stride(backbone, target_scale, f"model {m.name} ({cfg.profile} profile)")
+    return backbone

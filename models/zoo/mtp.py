@@ -10,11 +10,19 @@ its ``gmm`` loss adds a per-waypoint log σ (the original paper's Gaussian-mixtu
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
-from .backbone import PixorFPN
+from topotraj.models.config import Config
+from topotraj.toolkit.errors import ConfigError
+from topotraj.toolkit.grid import BevGrid
+from topotraj.toolkit.labels.samples import LabelParams
+
+from .anchors import FitData, kmeans_anchors
+from .backbone import PixorFPN, backbone_from_config
 from .heads import RegressionPath, RoadHead, Trunk, mlp
+from .losses import MTPCriterion
 
 
 class BaselineBody(nn.Module):
@@ -73,3 +81,34 @@ class MTP(nn.Module):
 
     def modes(self, out: dict) -> tuple[torch.Tensor, torch.Tensor]:
         return out["traj"], torch.softmax(out["logits"], dim=-1)
+
+
+def baseline_body(cfg: Config, params: LabelParams) -> BaselineBody:
+    """The config's baseline body (MTP, MultiPath and CoverNet start from it)."""
+    m = cfg.model
+    return BaselineBody(backbone_from_config(cfg, params.target_scale), m.trunk_depth, m.trunk_relu, tuple(m.regression_widths))
+
+
+def build_mtp(cfg: Config, grid: BevGrid, params: LabelParams, buffers: dict) -> tuple[MTP, MTPCriterion]:
+    """The registry's builder of ``mtp``."""
+    m = cfg.model
+    return MTP(baseline_body(cfg, params), m.modes, params.num_future, m.fc_hidden), MTPCriterion(cfg.loss, m.mtp_angle_deg)
+
+
+def fit_anchors(cfg: Config, params: LabelParams, fit: FitData | None) -> tuple[dict[str, np.ndarray], str]:
+    """MultiPath's k-means anchors (M, T, 2) of the training ground truth."""
+    if fit is None:
+        raise ConfigError("multipath fits its anchors on the training ground truth; pass training data")
+    return {"anchors": kmeans_anchors(fit.future, cfg.model.modes, fit.seed)}, ""
+
+
+def build_multipath(cfg: Config, grid: BevGrid, params: LabelParams, buffers: dict) -> tuple[MTP, MTPCriterion]:
+    """The registry's builder of ``multipath``: MTP on the fitted ``anchors`` buffer."""
+    m = cfg.model
+    if "anchors" not in buffers:
+        raise ConfigError("multipath needs its k-means anchors (fit_buffers) or a checkpoint that holds them")
+    anchors = torch.as_tensor(buffers["anchors"], dtype=torch.float32)
+    gmm = m.multipath_loss == "gmm"
+    model = MTP(baseline_body(cfg, params), m.modes, params.num_future, m.fc_hidden, anchors=anchors, log_sigma=gmm)
+    crit = MTPCriterion(cfg.loss, m.mtp_angle_deg, assign="anchor" if gmm else "angle", nll=gmm, anchors=model.anchors)
+    return model, crit

@@ -16,11 +16,14 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from topotraj.models.config import Config
 from topotraj.toolkit.grid import BevGrid
+from topotraj.toolkit.labels.samples import LabelParams
 
-from .backbone import PixorFPN
+from .backbone import PixorFPN, backbone_from_config
 from .grid_decode import heatmap_argmax_uv, uv_to_metres
 from .heads import RoadHead, Trunk
+from .losses import TopoTrajCriterion
 from .transformer import WaypointTransformer
 from .waypoint_encoder import FeatureEncoder, PositionEncoder, TokenMLP, token_grid
 
@@ -33,17 +36,6 @@ class Ablation:
     position: bool = True
     decoder: bool = True
     heatmap_only: bool = False
-
-
-ABLATIONS: dict[str, Ablation] = {
-    "topotraj": Ablation(),
-    "topotraj-t0": Ablation(road=False, position=False),
-    "topotraj-t1": Ablation(road=False),
-    "topotraj-t2": Ablation(position=False),
-    "topotraj-t3": Ablation(decoder=False),
-    "heatmap-only": Ablation(heatmap_only=True),
-}
-"""Model name → parts, as in paper Table 1."""
 
 
 class TopoTrajNet(nn.Module):
@@ -107,3 +99,28 @@ class TopoTrajNet(nn.Module):
         """One mode in ego metres (B, 1, T, 2) with probability 1 (B, 1)."""
         xy = uv_to_metres(out["uv"].float(), self.grid)
         return xy.unsqueeze(1), torch.ones(xy.shape[0], 1, device=xy.device)
+
+
+def build_topotraj(
+    cfg: Config, grid: BevGrid, params: LabelParams, buffers: dict, **parts: bool
+) -> tuple[TopoTrajNet, TopoTrajCriterion]:
+    """The registry's builder of the paper model and its Table 1 ablations; ``parts``: :class:`Ablation` fields
+    (the registry entry's options)."""
+    m, ab = cfg.model, Ablation(**parts)
+    model = TopoTrajNet(
+        backbone_from_config(cfg, params.target_scale),
+        grid,
+        grid.scaled_shape(params.target_scale),
+        params.num_future,
+        ab,
+        m.trunk_depth,
+        m.trunk_relu,
+        tuple(m.token_hidden),
+        m.d_model,
+        m.heads,
+        m.ff,
+        m.dropout,
+        m.encoder_layers,
+        m.decoder_layers,
+    )
+    return model, TopoTrajCriterion(cfg.loss, waypoint=not ab.heatmap_only)

@@ -190,10 +190,13 @@ def _packet_line(p: np.ndarray) -> str:
     return " ".join([f"{v:.14g}" for v in p[:25]] + [str(round(v)) for v in p[25:]]) + "\n"
 
 
-def drive_folder(base_dir: Path | str, track: PoseTrack, drive: int) -> tuple[Path, str]:
-    """(``<base>/<date>/<date>_drive_NNNN_sync``, date) for a track; the date is its first local timestamp's."""
+def drive_folder(base_dir: Path | str, track: PoseTrack, drive: int | str) -> tuple[Path, str]:
+    """(``<base>/<date>/<date>_drive_<drive>_sync``, date) for a track; the date is its first local timestamp's.
+    ``drive``: a number (written NNNN, as KITTI's) or a name (``synth`` writes ``<name>-<seed>``; pykitti opens
+    either: ``pykitti.raw(base, date, drive)``)."""
     date = format_kitti_timestamp(int(track.t_ns[0]))[:10].replace("-", "_")
-    return Path(base_dir) / date / f"{date}_drive_{drive:04d}_sync", date
+    label = f"{drive:04d}" if isinstance(drive, int) else drive
+    return Path(base_dir) / date / f"{date}_drive_{label}_sync", date
 
 
 def write_kitti_drive(
@@ -204,7 +207,7 @@ def write_kitti_drive(
     alt_m: np.ndarray | None = None,
     roll_rad: np.ndarray | None = None,
     pitch_rad: np.ndarray | None = None,
-    drive: int = 1,
+    drive: int | str = 1,
     calib: KittiCalibration = KittiCalibration(),
     scan_period_s: float = 0.1,
 ) -> Path:
@@ -217,7 +220,7 @@ def write_kitti_drive(
             keyframes), files keep their frame numbers. Points are written as little-endian float32.
         alt_m / roll_rad / pitch_rad: per pose, e.g. from :meth:`World.vehicle_states`; default: the track's
             altitude (0 if unknown) and a level body.
-        drive: the drive number in the folder name.
+        drive: the drive number (or name) in the folder name.
         calib: rig written to the calib files (the LiDAR pose must match the one the scans were rendered with).
         scan_period_s: sweep duration; ``timestamps_start/end`` are the stamp ∓ half of it.
     """

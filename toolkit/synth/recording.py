@@ -45,7 +45,7 @@ def write_synthetic_kitti(
     rig: SensorRig | None = None,
     every: int = 1,
     keyframes_only: bool = False,
-    drive: int = 1,
+    drive: int | str = 1,
     progress: Callable[[int, int], None] | None = None,
     on_scan: Callable[[int, LidarScan], None] | None = None,
 ) -> Path:

@@ -7,6 +7,7 @@ ingesting any of them gives the same samples.
 
 from __future__ import annotations
 
+import re
 import shutil
 import tempfile
 from dataclasses import dataclass, replace
@@ -15,7 +16,7 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from ..errors import SourceError
+from ..errors import ConfigError, SourceError
 from ..sources import open_recording
 from ..sources.kitti import KittiRawDrive, read_velodyne_bin
 from ..track import PoseTrack
@@ -28,6 +29,7 @@ from .world import World, world_from_network, world_from_track
 Format = Literal["kitti", "mcap", "bag"]
 FORMATS: tuple[Format, ...] = ("kitti", "mcap", "bag")
 Progress = Callable[[str, int, int], None]
+NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 
 
 @dataclass(frozen=True)
@@ -44,8 +46,14 @@ class SynthRequest:
     every: int = 1
     keyframes_only: bool = False
     network: Literal["grid", "curvy", "rural"] | None = None
-    drive: int = 1
+    drive: int | str | None = None  # the KITTI folder's drive part; None: "<name>-<seed>"
     name: str = "synth"
+
+    @property
+    def drive_label(self) -> int | str:
+        """What the KITTI drive folder is called after (``<date>_drive_<label>_sync``): distinct for every
+        name and seed, so several synthetic drives can be ingested into one folder."""
+        return self.drive if self.drive is not None else f"{self.name}-{self.seed}"
 
 
 def scene(req: SynthRequest) -> tuple[World, PoseTrack]:
@@ -67,6 +75,8 @@ def synthesise(req: SynthRequest, progress: Progress | None = None) -> dict[str,
     for f in req.formats:
         if f not in FORMATS:
             raise ValueError(f"unknown format {f!r}; choose from {', '.join(FORMATS)}")
+    if not NAME_RE.fullmatch(req.name):
+        raise ConfigError(f"synth name {req.name!r}: use letters, digits, '.', '_' or '-' (it names the drive folder and files)")
     world, track = scene(req)
     req.out.mkdir(parents=True, exist_ok=True)
     out: dict[str, Path] = {}
@@ -88,7 +98,7 @@ def synthesise(req: SynthRequest, progress: Progress | None = None) -> dict[str,
             track,
             every=req.every,
             keyframes_only=req.keyframes_only,
-            drive=req.drive,
+            drive=req.drive_label,
             progress=tick,
             on_scan=keep_ring if set(req.formats) - {"kitti"} else None,
         )
