@@ -22,6 +22,11 @@ err_console = Console(stderr=True, width=_WIDTH)
 F = TypeVar("F", bound=Callable)
 
 
+def examples(*lines: str) -> str:
+    """A command's epilog: ``Examples:`` and one command a line (click's ``\\b`` keeps the paragraph unwrapped)."""
+    return "\b\nExamples:\n" + "\n".join(f"  {line}" for line in lines)
+
+
 def positive(value: float | None) -> float | None:
     """Option callback: a finite number > 0 (None passes: the option was not given)."""
     if value is not None and not (math.isfinite(value) and value > 0):

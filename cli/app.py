@@ -11,21 +11,22 @@ from typing import Optional
 
 import typer
 
-from topotraj.toolkit.version import TOOL_VERSION
-
 app = typer.Typer(
     name="topotraj",
     help="LiDAR + topometric-map trajectory prediction: build maps, ingest recordings, train, evaluate, predict, synthesise.",
     no_args_is_help=True,
     add_completion=True,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,
     context_settings={"help_option_names": ["-h", "--help"]},
-    epilog="Example: topotraj demo --out demo-output (synthesise, ingest, train, evaluate: the whole pipeline on CPU)",
+    epilog="\b\nExample: the whole pipeline on CPU (synthesise, build-map, ingest, train, eval):\n  topotraj demo --out demo-output",
 )
 
 
 def _version(value: bool) -> None:
     if value:
+        from topotraj.toolkit.version import TOOL_VERSION  # importlib.metadata: here, not at every start
+
         typer.echo(f"topotraj {TOOL_VERSION}")
         raise typer.Exit()
 
@@ -39,12 +40,8 @@ def _main(
     """LiDAR + topometric-map trajectory prediction: build maps, ingest recordings, train, evaluate, predict, synthesise."""
 
 
-def examples(*lines: str) -> str:
-    """An epilog: ``Examples:`` and one command a paragraph (Typer's rich help keeps paragraphs apart)."""
-    return "\n\n".join(["Examples:", *lines])
-
-
 # Commands are registered explicitly so the imports show what the CLI depends on.
+from topotraj.cli._common import examples  # noqa: E402
 from topotraj.cli.build_map import build_map_command  # noqa: E402
 from topotraj.cli.demo import demo_command  # noqa: E402
 from topotraj.cli.evaluate import eval_command  # noqa: E402

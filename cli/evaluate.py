@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, List, Optional, cast
 import typer
 from rich.table import Table
 
-from topotraj.models.nonlearned import NONLEARNED
+from topotraj.models.zoo.registry import NONLEARNED
 
 from ._common import console, fail, user_errors
 from .progress import make_progress

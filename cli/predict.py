@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Optional
 
 import typer
 
-from topotraj.models.nonlearned import NONLEARNED
+from topotraj.models.zoo.registry import NONLEARNED
 from topotraj.toolkit.errors import StoreError
 
 from ._common import console, fail, user_errors

@@ -56,7 +56,7 @@ def synth_command(
     bad = [f for f in names if f not in FORMATS]
     if bad or not names:
         fail(f"--format {fmt!r}: choose kitti, mcap, bag or all")
-    formats = cast(tuple[Format, ...], names)  # every name checked against FORMATS above
+    formats = cast("tuple[Format, ...]", names)  # every name checked against FORMATS above
     if env not in ("urban", "rural"):
         fail(f"--env {env!r}: choose urban or rural")
     if every < 1:
@@ -82,7 +82,7 @@ def synth_command(
     )
 
 
-@synth_app.command("kitti-sim", epilog="Example: topotraj synth kitti-sim --out kitti-sim/ --sequences 08,09,10")
+@synth_app.command("kitti-sim", epilog="\b\nExample:\n  topotraj synth kitti-sim --out kitti-sim/ --sequences 08,09,10")
 @user_errors
 def kitti_sim_command(
     out: Path = typer.Option(..., "--out", help="Output folder (a KITTI raw root: <date>/<drive>_sync)."),

@@ -11,22 +11,22 @@ import typer
 from topotraj.models.config import PROFILES
 from topotraj.models.zoo.registry import MODEL_NAMES, MODELS
 
-from ._common import console, err_console, user_errors
+from ._common import console, err_console, examples, user_errors
 
 if TYPE_CHECKING:  # torch is imported by the commands that need it, not by every topotraj start
     from topotraj.models.training.run import TrainRequest, TrainResult
 
 
 def train_epilog() -> str:
-    """Examples and the models of the registry, one a paragraph (the epilog of ``topotraj train --help``)."""
-    return "\n\n".join(
-        [
-            "Examples:",
+    """Examples and the models of the registry (the epilog of ``topotraj train --help``; ``\\b``: kept unwrapped)."""
+    models = "\n".join(f"  {e.name:<13} {e.description}" for e in MODELS.values())
+    return (
+        examples(
             "topotraj train --data shards/ --val val_shards/ --out runs/lite",
             "topotraj train --data shards/ --out runs/mtp --model mtp --epochs 30 --set train.threads=1",
-            "Models (--model):",
-            *(f"{e.name}: {e.description}" for e in MODELS.values()),
-        ]
+        )
+        + "\n\n\b\nModels (--model):\n"
+        + models
     )
 
 

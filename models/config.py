@@ -61,7 +61,8 @@ class ModelConfig:
     fc_hidden: int = 4096
     modes: int = 3
     mtp_angle_deg: float = 5.0
-    multipath_loss: MultipathLoss = "mtp"  # "mtp": the reference (MTP loss on anchor + offset); "gmm": nearest anchor + Gaussian NLL
+    # "mtp": the reference (MTP loss on anchor + offset); "gmm": nearest anchor + Gaussian NLL
+    multipath_loss: MultipathLoss = "mtp"
     covernet_epsilon_m: float = 0.5
     covernet_trajset: str = ""  # a .npy (S, T, 2) to load instead of building the set from the training GT
     covernet_top: int = 5

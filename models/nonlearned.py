@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from topotraj.models.zoo.registry import NONLEARNED as NAMES
 from topotraj.toolkit.eval.prediction import Prediction
 
 
@@ -87,8 +88,8 @@ def follow_route(route_past: np.ndarray, route: np.ndarray, spacing: WaypointSpa
     return Prediction.single(out)
 
 
-NONLEARNED = ("const-vel", "route")
-"""Names the CLI accepts for the non-learned predictors."""
+NONLEARNED = NAMES
+"""Names the CLI accepts for the non-learned predictors (the registry's table)."""
 
 
 def predict(

@@ -43,3 +43,27 @@ def test_a_name_registers_once_and_refs_are_module_function():
     with pytest.raises(ValueError, match="not 'module:function'"):
         register_model(ModelEntry("x-new", "bad ref", "mtp.build_mtp"))
     assert "x-new" not in MODELS
+
+
+def test_config_literals_are_the_schema_enums():
+    import typing
+
+    from topotraj.models import config
+    from topotraj.toolkit.eval.metrics import Variant
+
+    props = load_schema("train-config")["properties"]
+    checked = 0
+    for section, cls in (("model", config.ModelConfig), ("train", config.TrainConfig)):
+        hints = typing.get_type_hints(cls, vars(config) | {"Variant": Variant})
+        for name, hint in hints.items():
+            if typing.get_origin(hint) is typing.Literal:
+                assert list(typing.get_args(hint)) == props[section]["properties"][name]["enum"], f"{section}.{name}"
+                checked += 1
+    assert checked == 4  # multipath_loss, amp, channels_last, val_metric
+
+
+def test_the_loader_augments_with_the_config_numbers():
+    from topotraj.models.config import AugmentConfig, load_config
+
+    data = pytest.importorskip("topotraj.models.data")  # imports torch
+    assert data.Augment is AugmentConfig and load_config("lite").augment == data.Augment()

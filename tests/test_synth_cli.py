@@ -24,6 +24,7 @@ def test_all_formats_ingest_to_the_same_samples(synth_all, tmp_path):
     import zarr
 
     kitti = next((synth_all / "kitti").glob("*/*_sync"))
+    assert kitti.name.endswith("_drive_synth-1_sync")  # named by --name and --seed
     sources = [kitti, synth_all / "synth_ros2.mcap", synth_all / "synth_ros1.bag"]
     for s in sources:
         info = topotraj("inspect", s).stdout
@@ -67,3 +68,17 @@ def test_kitti_sim_recipe_on_one_sequence(tmp_path):
     (entry,) = manifest["sequences"]
     assert entry["split"] == "test" and entry["map"].endswith("kitti_10_hmi.csv")
     assert entry["scans"] == len(range(0, 1224, 8))
+
+
+def test_name_and_seed_name_the_drive_folder(tmp_path):
+    from typer.testing import CliRunner
+
+    from topotraj.cli.app import app
+    from topotraj.toolkit.synth.synthesise import SynthRequest
+
+    labels = {SynthRequest(out=tmp_path, name=n, seed=s).drive_label for n in ("synth", "town") for s in (0, 1)}
+    assert labels == {"synth-0", "synth-1", "town-0", "town-1"}
+    assert SynthRequest(out=tmp_path, drive=2).drive_label == 2  # the demo's numbered drives
+    res = CliRunner().invoke(app, ["synth", "--out", str(tmp_path / "d"), "--name", "a/b", "--length-m", "50"])
+    assert res.exit_code == 1 and "synth name 'a/b'" in res.output and len(res.output.strip().splitlines()) == 1
+    assert not (tmp_path / "d").exists()

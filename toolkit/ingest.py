@@ -24,12 +24,13 @@ from .bev import quantize, rasterize
 from .errors import SourceError, StoreError, TopotrajError
 from .grid import PAPER_GRID, BevGrid
 from .labels.keyframes import select_keyframes
-from .labels.labelling import keyframe_arrays, label_track, write_labels
+from .labels.labelling import keyframe_arrays, label_track
 from .labels.samples import LabelParams
 from .maps.io import load_map, map_attrs  # noqa: F401  (load_map: also part of this module's API)
 from .maps.topomap import TopoMap
 from .progress import Progress
 from .shards import layout
+from .shards.label_writer import write_labels
 from .shards.store import (
     array_for_write,
     begin_store,

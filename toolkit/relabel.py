@@ -10,12 +10,13 @@ import numpy as np
 from .errors import StoreError
 from .grid import BevGrid
 from .labels.keyframes import select_keyframes
-from .labels.labelling import keyframe_arrays, label_track, write_labels
+from .labels.labelling import keyframe_arrays, label_track
 from .labels.samples import LabelParams
 from .maps.io import map_attrs
 from .maps.topomap import TopoMap
 from .progress import Progress
 from .shards import layout
+from .shards.label_writer import write_labels
 from .shards.store import ShardStore, clone_store_for_rewrite, discard_partial, finish_store, store_lock, write_arrays
 from .track import PoseTrack
 

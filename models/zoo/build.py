@@ -39,9 +39,7 @@ def fit_buffers(cfg: Config, params: LabelParams, fit: FitData | None) -> tuple[
     return fitter(cfg, params, fit) if fitter is not None else ({}, "")
 
 
-def build_model(
-    cfg: Config, grid: BevGrid, params: LabelParams, buffers: dict[str, np.ndarray] | None = None
-) -> tuple[Any, Any]:
+def build_model(cfg: Config, grid: BevGrid, params: LabelParams, buffers: dict[str, np.ndarray] | None = None) -> tuple[Any, Any]:
     """(model, criterion) for ``cfg.model.name`` on the stores' grid and label parameters: an ``nn.Module`` with
     :class:`ZooModel`'s ``modes`` (typed loosely, as before, since torch's stubs lack ``.to(memory_format=)``).
 

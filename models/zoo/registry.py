@@ -116,3 +116,7 @@ MODEL_NAMES: tuple[str, ...] = tuple(MODELS)
 
 NEEDS_FIT: tuple[str, ...] = tuple(n for n, e in MODELS.items() if e.needs_fit)
 """Models whose fixed trajectories (anchors / set) are fit on the training ground truth before training."""
+
+NONLEARNED: tuple[str, ...] = ("const-vel", "route")
+"""The predictors that need no training (``models/nonlearned.py``), which ``eval``/``predict --model`` accept
+beside run folders; listed here so the CLI's help names them without importing numpy."""

@@ -1,21 +1,16 @@
 """Labelling a pose track against a map: the one path ingest (a new store) and ``label`` (an existing
-store) share. Map in the track's CRS → keyframes and per-sample geometry (:func:`label_track`) → the
-store's label arrays, rasters drawn and written a shard at a time (:func:`write_labels`)."""
+store) share. Map in the track's CRS → keyframes and per-sample geometry (:func:`label_track`); the
+store's label arrays are written from it by ``toolkit.shards.label_writer.write_labels`` (rasters drawn
+and written a shard at a time), so labels never import the store."""
 
 from __future__ import annotations
 
 import numpy as np
-import zarr
 
 from ..errors import MapError
 from ..geo import wgs84_to_utm
-from ..grid import BevGrid
 from ..maps.topomap import TopoMap
-from ..progress import Progress
-from ..shards.layout import SAMPLES_PER_SHARD, ArraySpec
-from ..shards.store import create_array, write_arrays
 from ..track import PoseTrack
-from .arrays import RASTER_ARRAYS, draw_targets, sample_arrays
 from .samples import LabelParams, SampleLabels, build_labels
 
 MAP_FAR_M = 50.0
@@ -57,29 +52,6 @@ def label_track(
     route_xy = map_in_crs(topomap, track.crs)
     check_map_near(track.xy, route_xy, where, topomap.meta.get("path", "the map"))
     return build_labels(track, route_xy, params, keyframe_ok)
-
-
-def write_labels(
-    group: zarr.Group,
-    specs: dict[str, ArraySpec],
-    labels: SampleLabels,
-    grid: BevGrid,
-    params: LabelParams,
-    progress: Progress | None = None,
-) -> None:
-    """Write every per-sample array of ``labels`` into ``group``: the geometry whole, the rasters drawn
-    and written one shard (:data:`SAMPLES_PER_SHARD` rows) at a time, so memory does not grow with
-    the drive. The stored bytes are those of writing each whole array at once (every write covers
-    whole shards). ``progress("labels", done, total)`` after each shard."""
-    write_arrays(group, specs, sample_arrays(labels))
-    n = len(labels)
-    rasters = {name: create_array(group, specs[name], n) for name in RASTER_ARRAYS}
-    for a in range(0, n, SAMPLES_PER_SHARD):
-        rows = range(a, min(a + SAMPLES_PER_SHARD, n))
-        for name, block in draw_targets(labels, grid, params, rows).items():
-            rasters[name][rows.start : rows.stop] = block
-        if progress is not None:
-            progress("labels", rows.stop, n)
 
 
 def keyframe_arrays(track: PoseTrack, keyframes: np.ndarray) -> dict[str, np.ndarray]:
