@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import os
-import platform
 import statistics
 import sys
 import time
@@ -22,6 +21,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from machine_info import machine
 
 SCANS = (
     Path(__file__).resolve().parents[1].parent
@@ -56,21 +56,6 @@ def load_scans(folder: Path) -> list[np.ndarray]:
         ego[:, 3] = velo[:, 3]
         scans.append(ego)
     return scans
-
-
-def machine() -> str:
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return (
-        f"{model}, {os.cpu_count()} logical CPUs; {platform.system()} {platform.release()}; "
-        f"Python {platform.python_version()}, numpy {np.__version__}"
-    )
 
 
 # -- candidate kernels that are not shipped (see the module docstring) -----------------------------------

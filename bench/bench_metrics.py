@@ -17,9 +17,9 @@ import os
 import platform
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
+from machine_info import cpu_model
 
 from topotraj.toolkit.eval import metrics
 
@@ -49,17 +49,6 @@ def make_batch(batch: int, modes: int, seed: int = 0) -> tuple[np.ndarray, np.nd
     pred = arcs(pred_curv, 10, spacing) + rng.normal(0.0, 0.3, (batch, modes, 10, 2))
     probs = rng.dirichlet(np.ones(modes), batch)
     return pred, probs, gt
-
-
-def cpu_model() -> str:
-    """The CPU's model name (``platform.processor()`` is often just the architecture on Linux)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def random_walks(batch: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:

@@ -24,30 +24,18 @@ for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMB
     os.environ[_var] = "1"  # before numpy is imported, so BLAS cannot take a second core
 
 import argparse
-import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from machine_info import machine
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
 REAL_SCANS = SHARED / "realdata/kitti_raw_2011_10_03_drive_0027_f0-5/2011_10_03/2011_10_03_drive_0027_sync/velodyne_points/data"
 SEQ00_OXTS = SHARED / "kitti-oxts/2011_10_03/2011_10_03_drive_0027_sync"
 IMG = ROOT / "docs" / "img"
-
-
-def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} vCPUs; Python {platform.python_version()}, numpy {np.__version__}"
 
 
 def seq00_track(frames: int):

@@ -19,7 +19,7 @@ import csv
 import json
 import re
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 SEQUENCES = ("08", "09", "10")
 TABLE_A = ("const-vel", "route", "cnn", "covernet", "mtp", "multipath", "topotraj")
@@ -95,6 +95,20 @@ def training(run: Path, report: dict[str, Any] | None = None) -> str:
     return f"{epoch}/{total} epochs, {hours:.1f} h" + ("" if report else " (training; no report yet)")
 
 
+def model_rows(
+    lines: list[str], reports: dict[str, dict[str, Any]], runs: Path, columns: int
+) -> Iterator[tuple[str, str, dict[str, float]]]:
+    """(model, training cell, mean metrics at route offset 0) of each Table A model with a report; for the others
+    a row with its name, ``MISSING`` across the ``columns`` metric columns and its training goes into ``lines``."""
+    for model in TABLE_A:
+        trained = "—" if model in ("const-vel", "route") else training(runs / model, reports.get(model))
+        level = at_offset(reports[model], 0.0) if model in reports else None
+        if level is None:
+            lines.append(f"| {NAMES[model]} {MISSING}" + " |" * (columns - 1) + f" {trained} |")
+        else:
+            yield model, trained, level[0]
+
+
 def table_a(reports: dict[str, dict[str, dict[str, Any]]], runs: Path, variant: str) -> list[str]:
     lines = []
     for seq in SEQUENCES:
@@ -106,13 +120,7 @@ def table_a(reports: dict[str, dict[str, dict[str, Any]]], runs: Path, variant: 
             "| model | FDE | minADE₁ | minADE₂ | minADE₃ | HitRate₁ | HitRate₂ | HitRate₃ | training |",
             "|---|---:|---:|---:|---:|---:|---:|---:|---|",
         ]
-        for model in TABLE_A:
-            trained = "—" if model in ("const-vel", "route") else training(runs / model, rep.get(model))
-            level = at_offset(rep[model], 0.0) if model in rep else None
-            if level is None:
-                lines.append(f"| {NAMES[model]} | no report yet | | | | | | | {trained} |")
-                continue
-            m = level[0]
+        for model, trained, m in model_rows(lines, rep, runs, 7):
             cells = [fmt(m.get("FDE"))] + [fmt(m.get(f"minADE_{k}")) for k in (1, 2, 3)]
             cells += [fmt(m.get(f"HitRate_{k}")) for k in (1, 2, 3)]
             lines.append(f"| {NAMES[model]} | " + " | ".join(cells) + f" | {trained} |")
@@ -196,16 +204,11 @@ def table_rural(reports: dict[str, dict[str, dict[str, Any]]], runs: Path) -> li
         "| model | FDE | minADE₁ | minADE₃ | HitRate₁ | HitRate₃ | training |",
         "|---|---:|---:|---:|---:|---:|---|",
     ]
-    for model in TABLE_A:
-        trained = "—" if model in ("const-vel", "route") else training(runs / model, paper.get(model))
-        level = at_offset(paper[model], 0.0) if model in paper else None
-        if level is None:
-            lines.append(f"| {NAMES[model]} | no report yet | | | | | {trained} |")
-            continue
+    for model, trained, m in model_rows(lines, paper, runs, 5):
         other = at_offset(aligned[model], 0.0) if model in aligned else None
         cells = []
         for key in ("FDE", "minADE_1", "minADE_3", "HitRate_1", "HitRate_3"):
-            ours, alt = fmt(level[0].get(key)), fmt(other[0].get(key)) if other else "—"
+            ours, alt = fmt(m.get(key)), fmt(other[0].get(key)) if other else "—"
             cells.append(ours if alt in (ours, "—") else f"{ours} ({alt})")
         lines.append(f"| {NAMES[model]} | " + " | ".join(cells) + f" | {trained} |")
     f, a, h = PAPER_FULL["rural"]

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, List, Optional, cast
 import typer
 from rich.table import Table
 
-from topotraj.models.zoo.registry import NONLEARNED
+from topotraj.models.zoo.registry import NONLEARNED, check_predictor
 
 from ._common import console, fail, user_errors
 from .progress import make_progress
@@ -19,8 +19,9 @@ if TYPE_CHECKING:  # torch, zarr, matplotlib are imported by the command, not by
     from topotraj.toolkit.eval.evaluate import EvalConfig, RecordingResult
     from topotraj.toolkit.shards.store import ShardStore
 
-SELECT_HELP = "worst | best | random"
-"""toolkit.eval.pictures.SELECTIONS, written out for the help (tests/test_cli_startup.py checks that they agree)."""
+SELECTIONS = ("worst", "best", "random")
+"""toolkit.eval.pictures.SELECTIONS, written out so the help and the refusal need not import it (tests/test_cli_startup.py
+checks that the two agree)."""
 
 
 MAX_OFFSET_M = 50.0
@@ -123,7 +124,9 @@ def eval_command(
         help="Write a picture per chosen sample into this folder (BEV, route, ground truth, every predictor's modes).",
     ),
     samples: int = typer.Option(12, "--samples", help="With --pictures: how many samples."),
-    select: str = typer.Option("worst", "--select", help=f"With --pictures: {SELECT_HELP} by the first --model's FDE."),
+    select: str = typer.Option(
+        "worst", "--select", help=f"With --pictures: {' | '.join(SELECTIONS)} by the first --model's FDE."
+    ),
     export_mcap: Optional[Path] = typer.Option(
         None,
         "--export-mcap",
@@ -138,7 +141,6 @@ def eval_command(
     batch_size: int = typer.Option(64, "--batch-size", min=1, help="For trained models: samples per inference batch."),
 ) -> None:
     """Evaluate predictors on labelled stores and print a table per recording and overall."""
-    from topotraj.toolkit.eval.pictures import SELECTIONS
 
     if metric not in ("paper", "aligned"):
         fail(f"--metric must be paper or aligned (got {metric!r})")
@@ -161,6 +163,8 @@ def eval_command(
         fail("--with-lidar adds scans to the MCAP export; pass --export-mcap FILE too")
     if not data.exists():
         fail(f"{data} does not exist; pass a store or the output folder of topotraj ingest")
+    for m in model:
+        check_predictor(m)  # before torch loads
     from topotraj.models.predictor import open_predictor
     from topotraj.toolkit.eval.evaluate import EvalConfig, PerturbMode, find_eval_stores
     from topotraj.toolkit.eval.metrics import Variant

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Optional
 
 import typer
 
-from topotraj.models.zoo.registry import NONLEARNED
+from topotraj.models.zoo.registry import NONLEARNED, check_predictor
 from topotraj.toolkit.errors import StoreError
 
 from ._common import console, fail, user_errors
@@ -18,8 +18,9 @@ if TYPE_CHECKING:  # torch, zarr and the readers are imported by the command, no
     from topotraj.toolkit.shards.store import ShardStore
     from topotraj.toolkit.sources import SourceOptions
 
-SUFFIXES = ".zarr | .csv | .json"
-"""toolkit.predict.FORMATS, written out for the help (tests/test_cli_startup.py checks that they agree)."""
+FORMATS = (".zarr", ".csv", ".json")
+"""toolkit.predict.FORMATS, written out so the help and the refusal need not import it (tests/test_cli_startup.py
+checks that the two agree)."""
 
 
 @user_errors
@@ -31,7 +32,7 @@ def predict_command(
     map_path: Optional[Path] = typer.Option(
         None, "--map", help="Topometric map (build-map output or a click file); for a labelled store its own map is the default."
     ),
-    out: Path = typer.Option(..., "-o", "--out", help=f"Predictions file: {SUFFIXES} by its suffix."),
+    out: Path = typer.Option(..., "-o", "--out", help=f"Predictions file: {' | '.join(FORMATS)} by its suffix."),
     export_mcap: Optional[Path] = typer.Option(None, "--export-mcap", help="Also write the predictions as an MCAP for Foxglove."),
     with_lidar: bool = typer.Option(False, "--with-lidar", help="With --export-mcap: add each keyframe's LiDAR scan."),
     work: Optional[Path] = typer.Option(
@@ -45,8 +46,6 @@ def predict_command(
     batch_size: int = typer.Option(64, "--batch-size", min=1, help="Keyframes per inference batch."),
 ) -> None:
     """Predict the path ahead at every keyframe, also the last ones that have no future yet."""
-    from topotraj.toolkit.predict import FORMATS
-
     if out.suffix not in FORMATS:
         fail(f"-o {out}: predictions are written as {', '.join(FORMATS)}; pick one of these suffixes")
     if with_lidar and export_mcap is None:
@@ -55,6 +54,7 @@ def predict_command(
         fail(f"{source} does not exist; pass a recording or a store (*.zarr)")
     if map_path is not None and not map_path.exists():
         fail(f"{map_path} does not exist; pass a map (topotraj build-map output) or a click file")
+    check_predictor(model)  # before torch loads
     from topotraj.models.predictor import open_predictor
     from topotraj.toolkit.maps.io import load_map
     from topotraj.toolkit.predict import header, open_sink, predict_store

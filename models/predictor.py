@@ -22,6 +22,7 @@ from topotraj.models.data import input_batch, to_model_input
 from topotraj.models.nonlearned import NONLEARNED, predict
 from topotraj.models.training.checkpoint import check_grid, load_checkpoint, resolve_checkpoint
 from topotraj.models.zoo import ZooModel, build_model
+from topotraj.models.zoo.registry import check_predictor
 from topotraj.toolkit.errors import StoreError, reason
 from topotraj.toolkit.eval.evaluate import EvalBatch
 from topotraj.toolkit.eval.prediction import Prediction
@@ -205,12 +206,9 @@ class NamedPredictor:
 
 def open_predictor(spec: str, device: str = "cpu", batch_size: int = 64) -> NamedPredictor:
     """``spec`` is a non-learned predictor's name or a run folder / checkpoint of ``topotraj train``."""
+    check_predictor(spec)
     if spec in NONLEARNED:
         return NamedPredictor(spec, spec, lambda b: predict(spec, b.past, b.route_past, b.route))
-    if not Path(spec).exists():
-        raise StoreError(
-            f"--model {spec!r} is neither a predictor ({', '.join(NONLEARNED)}) nor an existing run folder or checkpoint"
-        )
     loaded = load_model(spec, device)
     learned = LearnedPredictor.from_loaded(loaded, device, batch_size)
     return NamedPredictor(loaded.name, f"{loaded.name} ({spec})", learned, run_info(loaded, device), learned)

@@ -64,15 +64,17 @@ def test_every_command_has_short_help_and_an_example():
 
 
 def test_help_lists_what_the_code_accepts():
-    from topotraj.toolkit.eval.pictures import SELECTIONS
+    from topotraj.cli import evaluate, predict
+    from topotraj.toolkit.eval import pictures
     from topotraj.toolkit.predict import FORMATS
 
+    assert predict.FORMATS == FORMATS and evaluate.SELECTIONS == pictures.SELECTIONS  # the CLI's light copies
     text = runner.invoke(app, ["train", "-h"]).output
     assert all(f"  {n} " in text for n in MODEL_NAMES)
     text = " ".join(runner.invoke(app, ["predict", "-h"]).output.split())
     assert all(f in text for f in FORMATS)
     text = " ".join(runner.invoke(app, ["eval", "-h"]).output.split())
-    assert f"With --pictures: {' | '.join(SELECTIONS)}" in text
+    assert f"With --pictures: {' | '.join(pictures.SELECTIONS)}" in text
 
 
 def test_a_missing_path_is_refused_before_any_library_loads(tmp_path):
@@ -81,7 +83,10 @@ def test_a_missing_path_is_refused_before_any_library_loads(tmp_path):
         ["label", str(tmp_path / "nope"), "--map", str(tmp_path / "m.geojson")],
         ["eval", "--model", "const-vel", "--data", str(tmp_path / "nope")],
         ["inspect", str(tmp_path / "nope.mcap")],
+        ["eval", "--model", str(tmp_path / "nope-run"), "--data", str(tmp_path)],
+        ["predict", str(tmp_path / "nope.mcap"), "--model", "route", "-o", str(tmp_path / "p.csv")],
     ):
         res = runner.invoke(app, argv)
-        assert res.exit_code == 1 and "nope" in res.output and "does not exist" in res.output, argv
+        assert res.exit_code == 1 and "nope" in res.output, argv
+        assert "does not exist" in res.output or "nor an existing run folder" in res.output, res.output
         assert len(res.output.strip().splitlines()) == 1, res.output

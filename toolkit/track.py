@@ -139,3 +139,32 @@ class PoseTrack:
             source=self.source,
             meta=dict(self.meta),
         )
+
+
+def ins_track(
+    t_s: np.ndarray,
+    xy: np.ndarray,
+    yaw_rad: np.ndarray,
+    crs: str,
+    start_ns: int,
+    alt_m: float,
+    source: str,
+    meta: dict | None = None,
+) -> PoseTrack:
+    """A georeferenced track as an INS records it (what the synthetic drives are): ``t_s`` (N,) seconds after
+    ``start_ns`` (rounded to whole ns), ``xy`` (N, 2) metres in the projected ``crs``, ``yaw_rad`` (N,) in grid
+    terms, one altitude for all; WGS84 from the projection."""
+    from .geo import utm_to_wgs84  # pyproj, only for the tracks that need it
+
+    t_ns = start_ns + np.round(np.asarray(t_s) * 1e9).astype(np.int64)
+    return PoseTrack(
+        t_ns=t_ns,
+        xy=xy,
+        yaw_rad=yaw_rad,
+        crs=crs,
+        heading_source="ins",
+        latlon=utm_to_wgs84(xy, crs),
+        alt_m=np.full(len(t_ns), alt_m),
+        source=source,
+        meta=meta if meta is not None else {},
+    )

@@ -120,3 +120,16 @@ NEEDS_FIT: tuple[str, ...] = tuple(n for n, e in MODELS.items() if e.needs_fit)
 NONLEARNED: tuple[str, ...] = ("const-vel", "route")
 """The predictors that need no training (``models/nonlearned.py``), which ``eval``/``predict --model`` accept
 beside run folders; listed here so the CLI's help names them without importing numpy."""
+
+
+def check_predictor(spec: str) -> None:
+    """Refuse a ``--model`` that is neither a non-learned predictor nor an existing path (a run folder or a
+    checkpoint), in one line — without torch, so the CLI can refuse it before loading anything."""
+    from pathlib import Path
+
+    from topotraj.toolkit.errors import StoreError
+
+    if spec not in NONLEARNED and not Path(spec).exists():
+        raise StoreError(
+            f"--model {spec!r} is neither a predictor ({', '.join(NONLEARNED)}) nor an existing run folder or checkpoint"
+        )

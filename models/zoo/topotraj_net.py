@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from topotraj.models.config import Config
+from topotraj.models.config import Config, ModelConfig
 from topotraj.toolkit.grid import BevGrid
 from topotraj.toolkit.labels.samples import LabelParams
 
@@ -49,22 +49,17 @@ class TopoTrajNet(nn.Module):
         feature_shape: tuple[int, int],
         waypoints: int = 10,
         ablation: Ablation = Ablation(),
-        trunk_depth: int = 4,
-        trunk_relu: bool = False,
-        token_hidden: tuple[int, ...] = (256, 128),
-        d_model: int = 64,
-        heads: int = 8,
-        ff: int = 128,
-        dropout: float = 0.1,
-        encoder_layers: int = 6,
-        decoder_layers: int = 6,
+        widths: ModelConfig = ModelConfig(),
     ):
+        """``widths``: the trunk, token MLP and transformer settings (``trunk_depth``, ``trunk_relu``,
+        ``token_hidden``, ``d_model``, ``heads``, ``ff``, ``dropout``, ``encoder_layers``, ``decoder_layers``)."""
         super().__init__()
         self.grid = grid
         self.ablation = ablation
         c = backbone.out_channels
         self.backbone = backbone
-        self.trunk = Trunk(c, trunk_depth, trunk_relu)
+        m = widths
+        self.trunk = Trunk(c, m.trunk_depth, m.trunk_relu)
         self.road_head = RoadHead(c) if ablation.road else None
         self.position = PositionEncoder(c, waypoints) if (ablation.position or ablation.heatmap_only) else None
         if ablation.heatmap_only:
@@ -72,12 +67,13 @@ class TopoTrajNet(nn.Module):
             return
         th, tw = token_grid(*feature_shape)
         self.features = FeatureEncoder(c, waypoints, road=ablation.road)
-        self.feature_mlp = TokenMLP(th * tw, token_hidden, d_model)
-        self.position_mlp = TokenMLP(th * tw, token_hidden, d_model) if ablation.position else None
+        hidden = tuple(m.token_hidden)
+        self.feature_mlp = TokenMLP(th * tw, hidden, m.d_model)
+        self.position_mlp = TokenMLP(th * tw, hidden, m.d_model) if ablation.position else None
         self.transformer = WaypointTransformer(
-            d_model, heads, ff, dropout, encoder_layers, decoder_layers if ablation.decoder else 0, waypoints
+            m.d_model, m.heads, m.ff, m.dropout, m.encoder_layers, m.decoder_layers if ablation.decoder else 0, waypoints
         )
-        self.out = nn.Linear(d_model, 2)
+        self.out = nn.Linear(m.d_model, 2)
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor | None]:
         p4, _ = self.backbone(x)  # (B, C, h, w)
@@ -106,21 +102,13 @@ def build_topotraj(
 ) -> tuple[TopoTrajNet, TopoTrajCriterion]:
     """The registry's builder of the paper model and its Table 1 ablations; ``parts``: :class:`Ablation` fields
     (the registry entry's options)."""
-    m, ab = cfg.model, Ablation(**parts)
+    ab = Ablation(**parts)
     model = TopoTrajNet(
         backbone_from_config(cfg, params.target_scale),
         grid,
         grid.scaled_shape(params.target_scale),
         params.num_future,
         ab,
-        m.trunk_depth,
-        m.trunk_relu,
-        tuple(m.token_hidden),
-        m.d_model,
-        m.heads,
-        m.ff,
-        m.dropout,
-        m.encoder_layers,
-        m.decoder_layers,
+        cfg.model,
     )
     return model, TopoTrajCriterion(cfg.loss, waypoint=not ab.heatmap_only)

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..geo import arc_length, densify, interpolate_at, track_heading, utm_to_wgs84
-from ..track import PoseTrack
+from ..track import PoseTrack, ins_track
 from .kitti_writer import write_kitti_drive
 
 CRS = "EPSG:32632"
@@ -60,18 +60,7 @@ def drive_along(centre: np.ndarray, rng: np.random.Generator, lane_offset_m: flo
     right = np.column_stack([tangent[:, 1], -tangent[:, 0]])
     xy = on_centre + lane_offset_m * right
     yaw = np.arctan2(tangent[:, 1], tangent[:, 0])
-    latlon = utm_to_wgs84(xy, CRS)
-    t_ns = START_NS + np.round(np.asarray(t) * 1e9).astype(np.int64)
-    return PoseTrack(
-        t_ns=t_ns,
-        xy=xy,
-        yaw_rad=yaw,
-        crs=CRS,
-        heading_source="ins",
-        latlon=latlon,
-        alt_m=np.full(len(t_ns), 115.0),
-        source="plain-drive",
-    )
+    return ins_track(np.asarray(t), xy, yaw, CRS, START_NS, 115.0, "plain-drive")
 
 
 def clicks_along(centre: np.ndarray, rng: np.random.Generator, noise_m: float = 1.0) -> np.ndarray:

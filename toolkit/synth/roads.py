@@ -23,10 +23,9 @@ from ..geo import (
     densify,
     interpolate_at,
     utm_crs_for,
-    utm_to_wgs84,
     wgs84_to_utm,
 )
-from ..track import PoseTrack
+from ..track import PoseTrack, ins_track
 
 KARLSRUHE_LATLON = (49.0110, 8.4160)
 """Default world origin (the KITTI city; UTM zone 32N)."""
@@ -497,19 +496,7 @@ def time_path(
     yaw = _path_heading(path, s_at)
     origin, crs = net.origin_utm()
     utm = xy + origin
-    latlon = utm_to_wgs84(utm, crs)
-    t_ns = start_ns + np.round(frames * 1e9).astype(np.int64)
-    track = PoseTrack(
-        t_ns=t_ns,
-        xy=utm,
-        yaw_rad=yaw,
-        crs=crs,
-        heading_source="ins",
-        latlon=latlon,
-        alt_m=np.full(len(t_ns), np.nan),
-        source="synthetic drive",
-        meta={"v_max_mps": float(v_max), "rate_hz": rate_hz},
-    )
+    track = ins_track(frames, utm, yaw, crs, start_ns, np.nan, "synthetic drive", {"v_max_mps": float(v_max), "rate_hz": rate_hz})
     stop_xy = interpolate_at(path, np.array(stops_s)) if stops_s else np.zeros((0, 2))
     return track, stop_xy
 

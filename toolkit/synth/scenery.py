@@ -7,6 +7,7 @@ An :class:`~topotraj.toolkit.synth.occupancy.Occupancy` grid keeps objects off r
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -159,27 +160,63 @@ def garden_clutter(
 
 
 # -- town ------------------------------------------------------------------------------------------
-def city_block(rs: RoadSide, rng: np.random.Generator, line_m: float) -> None:
-    """A continuous building front at (or just behind) the property line ``line_m`` (m off centre), few gaps."""
+@dataclass(frozen=True)
+class BuildingRow:
+    """How a row of buildings is drawn (metres): each building ``length`` × ``depth`` (uniform ranges), its front
+    U(0, ``jitter``) behind the row's front line, height N(mean, ``height_sd``) but at least ``min_height``, a
+    façade with probability ``facade_p`` (else a plain wall)."""
+
+    length: tuple[float, float]
+    depth: tuple[float, float]
+    jitter: float
+    height_sd: float
+    min_height: float
+    facade_p: float
+
+
+def building_row(
+    rs: RoadSide,
+    rng: np.random.Generator,
+    row: BuildingRow,
+    s: float,
+    front_m: float,
+    height_m: float,
+    gap: Callable[[float, float, float], float],
+) -> None:
+    """Buildings one after another from arc length ``s`` to 4 m before the end, fronts ``front_m`` off centre;
+    ``gap(s, length, depth)`` gives (and may fill) the space after each. place_box refuses a spot blocked by a
+    side street or another road: that leaves a gap."""
     total = rs.length_m
-    h_mean = rng.uniform(9.0, 20.0)
-    setback = rng.uniform(0.0, 1.5)
-    s = rng.uniform(0, 4)
     while s < total - 4:
-        length = rng.uniform(10.0, 30.0)
-        depth = rng.uniform(10.0, 16.0)
-        # place_box refuses a spot blocked by a side street or another road: that leaves a gap
+        length = rng.uniform(*row.length)
+        depth = rng.uniform(*row.depth)
         place_box(
             rs,
             min(s + length / 2, total - 2),
-            line_m + setback + rng.uniform(0, 0.6) + depth / 2,
+            front_m + rng.uniform(0, row.jitter) + depth / 2,
             length,
             depth,
-            max(5.0, h_mean + rng.normal(0, 2.5)),
-            Mat.FACADE if rng.random() < 0.85 else Mat.WALL,
+            max(row.min_height, height_m + rng.normal(0, row.height_sd)),
+            Mat.FACADE if rng.random() < row.facade_p else Mat.WALL,
             -0.5,
         )
-        s += length + (rng.uniform(4.0, 12.0) if rng.random() < 0.15 else rng.uniform(0.0, 0.5))
+        s += length + gap(s, length, depth)
+
+
+CITY_ROW = BuildingRow(length=(10.0, 30.0), depth=(10.0, 16.0), jitter=0.6, height_sd=2.5, min_height=5.0, facade_p=0.85)
+HOUSE_ROW = BuildingRow(length=(8.0, 15.0), depth=(8.0, 13.0), jitter=2.0, height_sd=1.5, min_height=4.0, facade_p=0.8)
+
+
+def city_block(rs: RoadSide, rng: np.random.Generator, line_m: float) -> None:
+    """A continuous building front at (or just behind) the property line ``line_m`` (m off centre), few gaps."""
+    h_mean = rng.uniform(9.0, 20.0)
+    setback = rng.uniform(0.0, 1.5)
+    s = rng.uniform(0, 4)
+
+    def gap(s: float, length: float, depth: float) -> float:
+        return rng.uniform(4.0, 12.0) if rng.random() < 0.15 else rng.uniform(0.0, 0.5)
+
+    building_row(rs, rng, CITY_ROW, s, line_m + setback, h_mean, gap)
 
 
 def front_gardens(rs: RoadSide, rng: np.random.Generator, line_m: float) -> None:
@@ -215,23 +252,13 @@ def front_gardens(rs: RoadSide, rng: np.random.Generator, line_m: float) -> None
         s += length + rng.uniform(2.5, 5.0)  # gate / driveway
     h_mean = rng.uniform(6.0, 11.0)
     garden = rng.uniform(3.0, 8.0)
-    s = rng.uniform(0, 6)
-    while s < total - 4:
-        length = rng.uniform(8.0, 15.0)
-        depth = rng.uniform(8.0, 13.0)
-        place_box(
-            rs,
-            min(s + length / 2, total - 2),
-            line_m + garden + rng.uniform(0, 2.0) + depth / 2,
-            length,
-            depth,
-            max(4.0, h_mean + rng.normal(0, 1.5)),
-            Mat.FACADE if rng.random() < 0.8 else Mat.WALL,
-            -0.5,
-        )
-        gap = rng.uniform(3.0, 9.0)
-        garden_clutter(rs, rng, s + length, s + length + gap, line_m + 1.0, line_m + garden + depth, 1.5)
-        s += length + gap
+
+    def gap(s: float, length: float, depth: float) -> float:  # a garden with its clutter between two houses
+        g = rng.uniform(3.0, 9.0)
+        garden_clutter(rs, rng, s + length, s + length + g, line_m + 1.0, line_m + garden + depth, 1.5)
+        return g
+
+    building_row(rs, rng, HOUSE_ROW, rng.uniform(0, 6), line_m + garden, h_mean, gap)
     garden_clutter(rs, rng, 0, total, line_m + 0.8, line_m + garden, 1.0)
 
 
