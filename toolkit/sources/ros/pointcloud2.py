@@ -180,30 +180,57 @@ def cloud_view(msg: Any) -> np.ndarray:
     """A zero-copy (height, width) structured view of the cloud's points.
 
     Rows start every ``row_step`` bytes and points every ``point_step`` bytes, so row padding is skipped
-    without copying. Raises :class:`InputFormatError` when the data is shorter than the header says.
+    without copying. Raises :class:`InputFormatError` when the geometry is impossible (:func:`check_geometry`)
+    or a field does not fit in a point.
     """
     height, width = int(_get(msg, "height")), int(_get(msg, "width"))
     point_step, row_step = int(_get(msg, "point_step")), int(_get(msg, "row_step"))
-    dtype = cloud_dtype(cloud_fields(msg), point_step, bool(_get(msg, "is_bigendian")))
     buf = _as_buffer(_get(msg, "data"))
+    check_point_step(point_step)  # before numpy sees it as an item size
+    dtype = cloud_dtype(cloud_fields(msg), point_step, bool(_get(msg, "is_bigendian")))
     if height * width == 0:
         return np.zeros((height, width), dtype=dtype)
+    row_step = check_geometry(height, width, point_step, row_step, buf.size)
+    return np.ndarray((height, width), dtype=dtype, buffer=buf, offset=0, strides=(row_step, point_step))
+
+
+MAX_POINT_STEP = 1 << 16
+"""Bytes per point accepted (64 KiB). LiDAR drivers write 16–64, feature clouds a few hundred; a larger
+``point_step`` is a corrupt header (2³²−1 would otherwise reach numpy as an item size)."""
+
+
+def check_point_step(point_step: int) -> None:
+    """Refuse a ``point_step`` that is negative or beyond :data:`MAX_POINT_STEP` bytes."""
+    if not 0 <= point_step <= MAX_POINT_STEP:
+        raise InputFormatError(
+            f"PointCloud2 point_step {point_step} is not a point size (0 to {MAX_POINT_STEP} bytes); the message "
+            "header is corrupt — re-export the recording"
+        )
+
+
+def check_geometry(height: int, width: int, point_step: int, row_step: int, nbytes: int) -> int:
+    """The row stride (bytes) of a cloud of ``height`` × ``width`` (> 0) points in ``nbytes`` bytes of data.
+
+    ``point_step`` must be > 0, ``row_step`` ≥ width × point_step (for one row it is not used: some writers
+    leave it 0), and the last point must end inside the data: (height − 1) · row_step + width · point_step ≤
+    ``nbytes``. Anything else is an :class:`InputFormatError`; Python integers, so no product overflows.
+    """
     if point_step <= 0:
         raise InputFormatError(f"PointCloud2 has point_step {point_step} for {height}×{width} points; the message is corrupt")
     if height == 1 or row_step == 0:
-        row_step = width * point_step  # row_step is irrelevant for one row; some writers leave it 0
+        row_step = width * point_step
     if row_step < width * point_step:
         raise InputFormatError(
             f"PointCloud2 row_step {row_step} is smaller than width {width} × point_step {point_step}; "
             "the message header is corrupt"
         )
     need = (height - 1) * row_step + width * point_step
-    if buf.size < need:
+    if nbytes < need:
         raise InputFormatError(
-            f"PointCloud2 data has {buf.size} bytes but {height}×{width} points of {point_step} bytes "
+            f"PointCloud2 data has {nbytes} bytes but {height}×{width} points of {point_step} bytes "
             f"(row_step {row_step}) need {need}; the message is truncated or corrupt"
         )
-    return np.ndarray((height, width), dtype=dtype, buffer=buf, offset=0, strides=(row_step, point_step))
+    return row_step
 
 
 # -- decoding ---------------------------------------------------------------------------------
