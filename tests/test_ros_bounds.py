@@ -4,6 +4,8 @@ plausible (memory bombs). Each is refused in one line naming the file, the topic
 
 from __future__ import annotations
 
+import re
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -86,3 +88,245 @@ def test_ingest_of_a_cloud_with_point_step_2_32_is_refused_in_one_line(tmp_path)
     assert out.exit_code == 1 and "Traceback" not in out.output, out.output
     assert f"{path}: PointCloud2 message 0 on /points: PointCloud2 point_step 4294967295" in " ".join(out.output.split())
     assert not list((tmp_path / "s").glob("*.zarr*"))
+
+
+# -- memory bombs -------------------------------------------------------------------------------------
+BOMB = 512 << 20  # zero bytes a bomb chunk decompresses to beyond its records (512 MiB; ~16 KB of zstd)
+ZEROS = bytes(1 << 20)
+
+
+def zstd_bomb(head: bytes, zeros: int) -> bytes:
+    """One zstd frame (content size in its header, as every zstd writer sets it) of ``head`` + ``zeros`` zero
+    bytes, compressed piece by piece so that the test never holds the zeros."""
+    import zstandard
+
+    c = zstandard.ZstdCompressor().compressobj(size=len(head) + zeros)
+    return b"".join([c.compress(head), *(c.compress(ZEROS) for _ in range(zeros >> 20)), c.flush()])
+
+
+def drive(n: int = 6) -> list[tuple[str, int, object]]:
+    out: list[tuple[str, int, object]] = []
+    for k in range(n):
+        t = T0 + k * DT
+        out += [("/gps/fix", t, navsat(TS2, t, "gps", 48.0 + k * 1e-5, 11.0)), ("/points", t + 1, bent_cloud(TS2, t + 1))]
+    return out
+
+
+def bomb_mcap(path: Path, monkeypatch, *, declared: str, index: str = "all", target: int = 2) -> Path:
+    """An MCAP written by the ``mcap`` writer (one chunk per NavSatFix + cloud pair) whose chunk ``target`` is a
+    bomb: a zstd frame of its records followed by :data:`BOMB` zero bytes (zero records to a reader). It
+    declares its records' size (``declared="records"``: the writer's own value) or, patched in the chunk
+    record, its chunk index and the summary CRC, the bomb's true size (``"all"``)."""
+    import types
+    import zlib
+
+    import mcap.writer
+    import zstandard
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    calls = [0]
+
+    def compress(data: bytes) -> bytes:
+        calls[0] += 1
+        return zstd_bomb(data, BOMB) if calls[0] == target + 1 else zstandard.compress(data)
+
+    with monkeypatch.context() as patched, path.open("wb") as f:
+        patched.setattr(mcap.writer, "zstandard", types.SimpleNamespace(compress=compress))
+        w = Writer(
+            f, chunk_size=512, compression=CompressionType.ZSTD, index_types=IndexType.ALL if index == "all" else IndexType.NONE
+        )
+        w.start(profile="ros2", library="topotraj-tests")
+        ids: dict[str, int] = {}
+        for topic, t_log, msg in drive():
+            typ = msg.__msgtype__
+            if topic not in ids:
+                schema = w.register_schema(typ, "ros2msg", TS2.generate_msgdef(typ, ros_version=2)[0].encode())
+                ids[topic] = w.register_channel(topic, "cdr", schema)
+            w.add_message(ids[topic], t_log, bytes(TS2.serialize_cdr(msg, typ)), t_log)
+        w.finish()
+    if declared == "all":
+        data = bytearray(path.read_bytes())
+        at = chunk_starts(path)[target]  # chunk record: opcode, length, start, end, uncompressed size, crc, …
+        (size,) = struct.unpack_from("<Q", data, at + 25)
+        struct.pack_into("<QI", data, at + 25, size + BOMB, 0)
+        footer = len(data) - 8 - 29  # footer record: opcode, length, summary start, summary offset start, crc
+        (summary_start,) = struct.unpack_from("<Q", data, footer + 9)
+        struct.pack_into("<I", data, (summary_start or footer) - 4, 0)  # the Data End CRC: not computed
+        if index == "all":
+            with path.open("rb") as f:
+                ci = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)[target]
+            summary_at = data.rindex(struct.pack("<QQ", ci.compressed_size, ci.uncompressed_size))
+            struct.pack_into("<Q", data, summary_at + 8, ci.uncompressed_size + BOMB)
+            struct.pack_into("<I", data, footer + 25, zlib.crc32(data[summary_start : footer + 25]))
+        path.write_bytes(bytes(data))
+    return path
+
+
+def chunk_starts(path: Path) -> list[int]:
+    """File offsets of the chunk records of an MCAP file, in file order (by mcap's stream reader)."""
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    out = []
+    with path.open("rb") as f:
+        records = StreamReader(f, emit_chunks=True).records
+        while True:
+            at = f.tell()
+            record = next(records, None)
+            if record is None:
+                return out
+            if isinstance(record, Chunk):
+                out.append(at)
+
+
+PEAK = """
+import json, resource, sys
+import numpy as np
+from topotraj.toolkit.errors import SourceError
+from topotraj.toolkit.sources.ros import RosRecording
+
+def read_all(path, salvage=False):
+    rec = RosRecording(path, salvage=salvage)
+    try:
+        rec.pose_track()
+        list(rec.read_scans(np.arange(len(rec.scan_times_ns()))))
+        return "read"
+    except SourceError as e:
+        return str(e)
+    finally:
+        rec.close()
+
+def peak():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+out = {"good": read_all(sys.argv[1])}
+out["baseline"] = peak()
+for p in sys.argv[2:]:
+    try:
+        out[p] = read_all(p, salvage=True)
+    except SourceError as e:
+        out[p] = str(e)
+out["peak"] = peak()
+print(json.dumps(out))
+"""
+
+
+def peak_reading(good: Path, *bombs: Path) -> dict:
+    """Read ``good`` and then each of ``bombs`` whole (with ``salvage``) in a fresh process: what each gave
+    ("read" or the refusal) and the process's peak RSS after ``good`` ("baseline") and at the end ("peak"), in bytes."""
+    import json
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-c", PEAK, str(good), *map(str, bombs)], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    return json.loads(run.stdout)
+
+
+BOUND = 64 << 20  # the most a bomb may add to the reader's peak memory (its 512 MiB would be 8 times that)
+
+
+def test_mcap_chunks_that_decompress_to_512_mib_are_refused_in_one_line_within_bounded_memory(tmp_path, monkeypatch):
+    good = write_mcap_ros2(tmp_path / "good.mcap", drive())
+    cases = {  # file: what its refusal says
+        bomb_mcap(
+            tmp_path / "declared.mcap", monkeypatch, declared="all"
+        ): r"chunk 2 at byte \d+ declares 512\.\d MiB uncompressed",
+        bomb_mcap(tmp_path / "lying.mcap", monkeypatch, declared="records"): r"the chunk at byte \d+ decompresses to more than",
+        bomb_mcap(tmp_path / "unindexed-declared.mcap", monkeypatch, declared="all", index="none"): (
+            r"the chunk ending at byte \d+ declares 512\.\d MiB uncompressed"
+        ),
+        bomb_mcap(tmp_path / "unindexed-lying.mcap", monkeypatch, declared="records", index="none"): (
+            r"the chunk ending at byte \d+ decompresses to more than"
+        ),
+    }
+    got = peak_reading(good, *cases)
+    assert got["good"] == "read"
+    for path, says in cases.items():
+        msg = got[str(path)]
+        assert "\n" not in msg and msg.startswith(f"{path}: ") and re.search(says, msg), msg
+        assert "decompression bomb or a corrupt chunk" in msg and "re-export the recording" in msg
+    assert got["peak"] - got["baseline"] < BOUND, (got["peak"] - got["baseline"]) >> 20
+
+
+def ros1_records(data: bytes, at: int) -> list[tuple[int, int, dict[bytes, bytes]]]:
+    """(start, end, header fields) of each ROS1 bag record from byte ``at`` on (format 2.0: uint32 header
+    length, ``uint32 len + name=value`` fields, uint32 data length, data)."""
+    out = []
+    while at + 4 <= len(data):
+        (n,) = struct.unpack_from("<I", data, at)
+        fields, pos = {}, at + 4
+        while pos < at + 4 + n:
+            (m,) = struct.unpack_from("<I", data, pos)
+            name, _, value = data[pos + 4 : pos + 4 + m].partition(b"=")
+            fields[name], pos = value, pos + 4 + m
+        (size,) = struct.unpack_from("<I", data, pos)
+        out.append((at, pos + 4 + size, fields))
+        at = pos + 4 + size
+    return out
+
+
+def ros1_bomb(path: Path, compression: str, *, declared: str, target: int = 2) -> Path:
+    """A ROS1 bag written by rosbags (``compression`` chunks, one NavSatFix + cloud pair each), left as
+    ``rosbag record`` leaves one it never closed (no index, so ``--salvage`` rebuilds it from its chunks), whose
+    chunk ``target`` is replaced by a bomb: its records followed by :data:`BOMB` zero bytes, declaring the
+    records' size (``"records"``) or the bomb's (``"all"``)."""
+    import bz2
+
+    import lz4.frame
+
+    data = bytearray(write_ros1_bag(path, ros1_drive(), compression, chunk_bytes=512).read_bytes())
+    bag_header = ros1_records(bytes(data), 13)[0]
+    (index_pos,) = struct.unpack("<Q", bag_header[2][b"index_pos"])
+    records = ros1_records(bytes(data[:index_pos]), 13)
+    start, end, fields = [r for r in records if r[2][b"op"] == b"\x05"][target]
+    assert fields[b"compression"] == compression.encode()
+    (hlen,) = struct.unpack_from("<I", data, start)
+    payload = bytes(data[start + 4 + hlen + 4 : end])
+    inner = bz2.decompress(payload) if compression == "bz2" else lz4.frame.decompress(payload)
+    if compression == "bz2":  # concatenated bz2 streams, as bz2.decompress and bzip2 read them
+        zero = bz2.compress(ZEROS)
+        bomb = bz2.compress(inner) + zero * (BOMB >> 20)
+    else:
+        c = lz4.frame.LZ4FrameCompressor()
+        bomb = b"".join([c.begin(), c.compress(inner), *(c.compress(ZEROS) for _ in range(BOMB >> 20)), c.flush()])
+    size = len(inner) + (BOMB if declared == "all" else 0)
+    header = b"".join(
+        struct.pack("<I", len(f)) + f
+        for f in (b"op=\x05", b"compression=" + compression.encode(), b"size=" + struct.pack("<I", size))
+    )
+    chunk = struct.pack("<I", len(header)) + header + struct.pack("<I", len(bomb)) + bomb
+    del data[index_pos:]  # cut where the index starts …
+    at = data.index(b"index_pos=") + len(b"index_pos=")
+    data[at : at + 8] = bytes(8)  # … and say there is none
+    data[start:end] = chunk
+    path.write_bytes(bytes(data))
+    return path
+
+
+def test_ros1_bag_chunks_that_decompress_to_512_mib_are_refused_by_salvage_within_bounded_memory(tmp_path):
+    good = write_ros1_bag(tmp_path / "good.bag", ros1_drive())
+    cases = {
+        ros1_bomb(tmp_path / f"{compression}-{declared}.bag", compression, declared=declared): says
+        for compression in ("bz2", "lz4")
+        for declared, says in (
+            ("all", r"the chunk at byte \d+ declares 512\.\d MiB uncompressed from [\d.]+ \w+ of " + compression),
+            ("records", r"the chunk at byte \d+ decompresses to more than the [\d.]+ \w+ it declares"),
+        )
+    }
+    got = peak_reading(good, *cases)
+    assert got["good"] == "read"
+    for path, says in cases.items():
+        msg = got[str(path)]
+        assert "\n" not in msg and msg.startswith(f"{path}: ") and re.search(says, msg), msg
+        assert "decompression bomb or a corrupt chunk" in msg
+    assert got["peak"] - got["baseline"] < BOUND, (got["peak"] - got["baseline"]) >> 20
+
+
+def ros1_drive() -> list[tuple[str, int, object]]:
+    out: list[tuple[str, int, object]] = []
+    for k in range(6):
+        t = T0 + k * DT
+        out += [("/gps/fix", t, navsat(TS1, t, "gps", 48.0 + k * 1e-5, 11.0)), ("/points", t + 1, bent_cloud(TS1, t + 1))]
+    return out

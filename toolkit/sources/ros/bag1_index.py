@@ -15,7 +15,6 @@ off or does not parse; what follows it is lost, and the result says how many byt
 
 from __future__ import annotations
 
-import bz2
 import struct
 from collections import Counter
 from dataclasses import dataclass, field
@@ -23,6 +22,7 @@ from pathlib import Path
 from typing import BinaryIO, Iterator
 
 from .damage import ROSBAG1_MAGIC
+from .inflate import inflate
 
 BAG_HEADER_BYTES = 4096
 """The bag header record and its padding, from the end of the magic line (what rosbag and rosbags write)."""
@@ -158,19 +158,14 @@ def uint32(fields: dict[str, bytes], name: str) -> int:
     return int(struct.unpack("<I", value)[0])
 
 
-def decompress(kind: bytes, data: bytes, size: int) -> bytes:
-    """A chunk's records from its data; RecordError where they do not decompress to ``size`` bytes."""
+def decompress(kind: bytes, data: bytes, size: int, path: object = "", where: str = "a chunk") -> bytes:
+    """A chunk's records from its data; RecordError where they do not decompress to ``size`` bytes,
+    :class:`~.inflate.ChunkTooLarge` where ``size`` is implausible or the data decompresses to more (never
+    more than ``size`` + 1 bytes are produced: :func:`~.inflate.inflate`)."""
+    if kind not in (b"none", b"bz2", b"lz4"):
+        raise RecordError(f"a chunk compressed as {kind.decode('ascii', 'replace')!r}")
     try:
-        if kind == b"none":
-            out = data
-        elif kind == b"bz2":
-            out = bz2.decompress(data)
-        elif kind == b"lz4":
-            import lz4.frame  # rosbags' dependency for lz4 bags
-
-            out = lz4.frame.decompress(data)
-        else:
-            raise RecordError(f"a chunk compressed as {kind.decode('ascii', 'replace')!r}")
+        out = data if kind == b"none" else inflate(path, where, data, size, kind.decode())
     except (OSError, ValueError, RuntimeError, EOFError) as e:  # bz2, lz4: a damaged stream
         raise RecordError(f"a chunk that does not decompress ({type(e).__name__})") from e
     if len(out) != size:
@@ -222,7 +217,9 @@ def read_chunks(path: Path, result: RebuiltIndex) -> Iterator[list[Connection | 
                 op = fields["op"][0]
                 records = None
                 if op == OP_CHUNK:
-                    records = list(chunk_records(decompress(fields.get("compression", b""), data, uint32(fields, "size"))))
+                    kind, size = fields.get("compression", b""), uint32(fields, "size")
+                    where = f"the chunk at byte {result.good_bytes}"
+                    records = list(chunk_records(decompress(kind, data, size, path, where)))
                 elif op == OP_CONNECTION:  # the index's copy of a connection
                     records = [Connection(uint32(fields, "conn"), parse_fields(data))]
                 elif op not in (OP_INDEX, OP_CHUNK_INFO):

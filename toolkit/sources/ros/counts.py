@@ -12,12 +12,9 @@ import sqlite3
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+from .base import TopicInfo
 from .lib_errors import MCAP_ERRORS
-
-if TYPE_CHECKING:
-    from .backend import TopicInfo
 
 
 @dataclass(frozen=True)

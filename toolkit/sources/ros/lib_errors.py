@@ -1,7 +1,8 @@
 """What mcap, rosbags and the chunk decompressors raise on a corrupt, truncated or odd recording.
 
-:mod:`.backend` catches exactly these (and turns them into :class:`~topotraj.toolkit.errors.SourceError`
-or a fallback); anything else is a bug and propagates. rosbags' types are imported on first use.
+The backends (:mod:`.base`, :mod:`.bag_backend`, :mod:`.mcap_backend`, :mod:`.open`) catch exactly these
+(and turn them into :class:`~topotraj.toolkit.errors.SourceError` or a fallback); anything else is a bug and
+propagates. rosbags' types are imported on first use.
 """
 
 from __future__ import annotations
@@ -32,15 +33,34 @@ ZSTD_ERRORS = _zstd_errors()
 LZ4_ERRORS: tuple[type[Exception], ...] = (RuntimeError,)
 """``lz4.frame`` reports a corrupt frame as RuntimeError ("LZ4F_decompress failed …")."""
 
-MCAP_ERRORS: tuple[type[Exception], ...] = (McapError, struct.error, ValueError, KeyError, OSError, *LZ4_ERRORS, *ZSTD_ERRORS)
+MCAP_ERRORS: tuple[type[Exception], ...] = (
+    McapError,
+    struct.error,
+    ValueError,
+    KeyError,
+    OSError,
+    EOFError,
+    *LZ4_ERRORS,
+    *ZSTD_ERRORS,
+)
 """What the ``mcap`` reader raises on a cut-short or garbled file: McapError and its subclasses (EndOfFile,
 InvalidMagic, RecordLengthLimitExceeded…), struct.error (a record shorter than its fields), ValueError
 (CRCValidationError, UnicodeDecodeError of a name), KeyError (a message of a channel or schema the summary
-lacks), OSError (a seek before the start of a tiny file) and the chunk decompressors' errors."""
+lacks), OSError (a seek before the start of a tiny file), EOFError (a cut-off compressed stream) and the chunk
+decompressors' errors."""
 
-CHUNK_ERRORS: tuple[type[Exception], ...] = (McapChunkError, struct.error, OSError, *LZ4_ERRORS, *ZSTD_ERRORS)
+CHUNK_ERRORS: tuple[type[Exception], ...] = (
+    McapChunkError,
+    struct.error,
+    OSError,
+    EOFError,
+    ValueError,
+    *LZ4_ERRORS,
+    *ZSTD_ERRORS,
+)
 """What :class:`McapChunks` raises reading chunks: McapChunkError (index mismatch, CRC, size), struct.error
-(a malformed message index), OSError (a short read) and the incremental decompressors' errors."""
+(a malformed message index), OSError and EOFError (a short read), ValueError (an unknown compression) and the
+decompressing streams' errors."""
 
 SUMMARY_ERRORS: tuple[type[Exception], ...] = (McapChunkError, *MCAP_ERRORS)
 """What opening :class:`McapChunks` raises: McapChunkError ("no chunk index") and the summary's :data:`MCAP_ERRORS`."""

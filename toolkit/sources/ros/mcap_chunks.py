@@ -30,6 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, NamedTuple
 
+from .inflate import ChunkTooLarge, check_declared, inflate, open_stream, read_at_most, too_much
+
 OP_CHUNK = 0x06
 OP_MESSAGE = 0x05
 OP_MESSAGE_INDEX = 0x07
@@ -84,68 +86,36 @@ class _Chunk:
         return self.start + 37 + 4 + len(self.compression.encode()) + 8
 
 
-def _decompressor(compression: str) -> Any:
-    """An incremental decompressor object with ``decompress(bytes) -> bytes``."""
-    if compression == "zstd":
-        try:
-            import zstandard
-
-            return zstandard.ZstdDecompressor().decompressobj()
-        except ImportError:  # pragma: no cover - mcap depends on zstandard
-            from backports import zstd
-
-            return zstd.ZstdDecompressor()
-    if compression == "lz4":
-        import lz4.frame
-
-        return lz4.frame.LZ4FrameDecompressor()
-    raise McapChunkError(f"unsupported chunk compression {compression!r}")
-
-
-def _decompress_all(data: bytes, compression: str, size: int) -> bytes:
-    if compression == "":
-        return data
-    if compression == "zstd":
-        try:
-            import zstandard
-
-            return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-        except ImportError:  # pragma: no cover
-            from backports import zstd
-
-            return zstd.decompress(data)
-    if compression == "lz4":
-        import lz4.frame
-
-        return lz4.frame.decompress(data)
-    raise McapChunkError(f"unsupported chunk compression {compression!r}")
-
-
 class _Inflater:
-    """One chunk's records, decompressed on demand from the file as far as they are asked for."""
+    """One chunk's records, decompressed on demand from the file as far as they are asked for, never past
+    the size the chunk declares (:mod:`.inflate`)."""
 
-    def __init__(self, f: BinaryIO, chunk: _Chunk, crc: int):
-        self.f, self.chunk, self.crc = f, chunk, crc
+    def __init__(self, path: Path, f: BinaryIO, chunk: _Chunk, crc: int):
+        self.path, self.chunk, self.crc = path, chunk, crc
         self.buf = bytearray()
-        self.fed = 0  # compressed bytes read so far
-        self.dec = None if chunk.compression == "" else _decompressor(chunk.compression)
+        self.stream = open_stream(f, chunk.data_offset, chunk.compressed_size, chunk.compression)
+        self.ended = self.checked = False
         self.step = READ_STEP
 
     def ensure(self, n: int) -> None:
         """Decompress until at least ``n`` bytes (or the whole chunk) are available."""
         c = self.chunk
-        while len(self.buf) < n and self.fed < c.compressed_size:
-            k = min(self.step, c.compressed_size - self.fed)
-            self.f.seek(c.data_offset + self.fed)
-            piece = self.f.read(k)
-            if len(piece) != k:
-                raise McapChunkError("the file ends inside a chunk")
-            self.fed += k
+        while len(self.buf) < n and not self.ended:
+            want = min(max(n - len(self.buf), self.step), c.uncompressed_size + 1 - len(self.buf))
             self.step *= 2  # few reads whether a little or all of the chunk is needed
-            self.buf += piece if self.dec is None else self.dec.decompress(piece)
+            piece = read_at_most(self.stream, want)
+            self.buf += piece
+            if len(self.buf) > c.uncompressed_size:
+                raise ChunkTooLarge(too_much(self.path, f"the chunk at byte {c.start}", c.uncompressed_size))
+            if len(piece) < want:
+                self.ended = True
         if len(self.buf) < n:
             raise McapChunkError(f"a record reaches past the end of the chunk ({n} > {len(self.buf)} bytes)")
-        if self.fed == c.compressed_size:
+        if not self.ended and len(self.buf) == c.uncompressed_size:
+            if read_at_most(self.stream, 1):
+                raise ChunkTooLarge(too_much(self.path, f"the chunk at byte {c.start}", c.uncompressed_size))
+            self.ended = True
+        if self.ended and not self.checked:
             self._check_complete()
 
     def _check_complete(self) -> None:
@@ -155,7 +125,7 @@ class _Inflater:
             )
         if self.crc and zlib.crc32(self.buf) != self.crc:
             raise McapChunkError("chunk CRC mismatch")
-        self.crc = 0  # checked once
+        self.checked = True
 
 
 class McapChunks:
@@ -193,6 +163,7 @@ class McapChunks:
             )
             for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
         ]
+        check_chunk_indexes(self.path, summary.chunk_indexes)
         self._cached: tuple[int, bytes] | None = None
         self.stats = {"chunks_read_in_part": 0, "chunks_read_whole": 0, "bytes_decompressed": 0}
         """How often a chunk was decompressed in part (:meth:`messages`) or whole (:meth:`read` and chunks
@@ -272,7 +243,7 @@ class McapChunks:
     def _messages_indexed(
         self, k: int, chunk: _Chunk, entries: list[tuple[int, int, int]], head: set[int]
     ) -> Iterator[ChunkMessage]:
-        inf = _Inflater(self._file(), chunk, self._crc(chunk))
+        inf = _Inflater(self.path, self._file(), chunk, self._crc(chunk))
         try:
             for off, cid, log in entries:
                 inf.ensure(off + _MSG.size)
@@ -304,12 +275,13 @@ class McapChunks:
         data = f.read(chunk.compressed_size)
         if len(data) != chunk.compressed_size:
             raise McapChunkError("the file ends inside a chunk")
+        where = f"the chunk at byte {chunk.start}"
         try:
-            buf = _decompress_all(data, chunk.compression, chunk.uncompressed_size)
-        except McapChunkError:
+            buf = inflate(self.path, where, data, chunk.uncompressed_size, chunk.compression)
+        except ChunkTooLarge:
             raise
         except Exception as e:
-            raise McapChunkError(f"the chunk at byte {chunk.start} cannot be decompressed ({e})") from e
+            raise McapChunkError(f"{where} cannot be decompressed ({e})") from e
         if len(buf) != chunk.uncompressed_size:
             raise McapChunkError(
                 f"the chunk at byte {chunk.start} decompresses to {len(buf)} bytes, its header says {chunk.uncompressed_size}"
@@ -332,6 +304,14 @@ class McapChunks:
         if op != OP_MESSAGE or channel != loc.channel or length != loc.size + 22 or (log_time is not None and log != log_time):
             raise McapChunkError(f"byte {off} of chunk {loc.chunk} is not the message indexed there")
         return memoryview(buf)[loc.start : loc.start + loc.size]
+
+
+def check_chunk_indexes(path: Path, chunk_indexes: Any) -> None:
+    """Refuse (:class:`~.inflate.ChunkTooLarge`) an MCAP file one of whose chunks declares an implausible
+    uncompressed size (:func:`~.inflate.check_declared`), before any chunk is decompressed."""
+    for k, ci in enumerate(sorted(chunk_indexes, key=lambda c: c.chunk_start_offset)):
+        what = f"chunk {k} at byte {ci.chunk_start_offset}"
+        check_declared(path, what, ci.uncompressed_size, ci.compressed_size, ci.compression)
 
 
 def _walk(buf: bytes) -> Iterator[tuple[int, int, int, int, int]]:

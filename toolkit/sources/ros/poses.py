@@ -15,7 +15,7 @@ import numpy as np
 
 from ...geo import meridian_convergence, track_heading, utm_crs_for, utm_to_wgs84, wgs84_to_utm, wrap_angle
 from ...track import PoseTrack
-from .backend import RawMessage
+from .base import RawMessage
 from .topics import IMU, NAVSATFIX, ODOMETRY, TFMESSAGE
 from .transforms import DynamicEdge, TfGraph, make_transform, quat_to_matrix
 

@@ -41,8 +41,9 @@ from ...errors import InputFormatError, SourceError, TopotrajError
 from ...files import sha256_file
 from ...track import PoseTrack
 from ..base import DEFAULT_SENSOR_HEIGHT_M, Scan, SourceInfo
-from .backend import Backend, RawMessage, TopicInfo, header_stamp, open_backend
+from .base import Backend, RawMessage, TopicInfo, header_stamp
 from .mcap_chunks import Location
+from .open import open_backend
 from .pointcloud2 import (
     INTENSITY_NAMES,
     IntensitySpec,

@@ -15,7 +15,7 @@ import numpy as np
 
 from ...errors import SourceError
 from ..base import Scan
-from .backend import Backend, RawMessage
+from .base import Backend, RawMessage
 from .mcap_chunks import Location
 from .poses import fill_zero_stamps
 

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from ...errors import TopotrajError
-from .backend import TopicInfo
+from .base import TopicInfo
 from .counts import count_mismatch
 from .pointcloud2 import POINTFIELD_NAMES, cloud_fields
 from .reader import RosRecording

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ...errors import SourceError
-from .backend import TopicInfo
+from .base import TopicInfo
 
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 NAVSATFIX = "sensor_msgs/msg/NavSatFix"

@@ -1,0 +1,139 @@
+"""Bounded decompression of recording chunks: never more bytes than a chunk declares, and a declared size only
+where it is plausible.
+
+A chunk record states its uncompressed size. A zstd chunk of 49 KB can decompress to 1.5 GiB (a
+decompression bomb, by accident or by design: 1.5 GiB of zeros compresses to about that), and zstandard's
+one-shot ``decompress`` trusts the frame's own content size over the limit it is given. So every chunk
+that topotraj's own code decompresses (:mod:`.mcap_chunks`, the streamed MCAP scan, a ROS1 bag's chunks
+rebuilt for ``--salvage``) goes through here:
+
+- :func:`check_declared`: a chunk may declare up to :data:`ALWAYS_PLAUSIBLE` bytes whatever its compressed
+  size, and beyond that at most :data:`MAX_RATIO` times its compressed size. Sensor data compresses 1.5–10×;
+  100× over more than 64 MiB only arises from constant bytes.
+- :func:`open_stream` / :func:`inflate`: decompression read through a stream, at most the declared size
+  plus one byte (so that more than declared is seen and refused, never held).
+
+What is refused raises :class:`ChunkTooLarge`, a :class:`~topotraj.toolkit.errors.SourceError` (one line naming
+the file, the chunk and what to do), which no fallback catches.
+"""
+
+from __future__ import annotations
+
+import io
+from typing import Any, BinaryIO
+
+from ...errors import SourceError
+
+ALWAYS_PLAUSIBLE = 64 << 20
+"""Uncompressed bytes a chunk may declare whatever its compressed size (64 MiB: a few dense LiDAR scans)."""
+MAX_RATIO = 100
+"""Largest uncompressed : compressed ratio accepted for a chunk above :data:`ALWAYS_PLAUSIBLE`. Below lz4's
+own limit (~255:1), so that an lz4 chunk of zeros is caught as well as a zstd one (~30000:1)."""
+
+READ_STEP = 1 << 16
+"""Compressed bytes a decompressing stream reads from the file at a time."""
+
+
+class ChunkTooLarge(SourceError):
+    """A chunk declares (or decompresses to) more than is plausible or than it declares."""
+
+
+def _size(n: int) -> str:
+    for unit, scale in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
+        if n >= scale:
+            return f"{n / scale:.1f} {unit}"
+    return f"{n} bytes"
+
+
+def check_declared(path: object, what: str, declared: int, compressed: int, compression: str) -> None:
+    """Refuse a chunk (``what``: "chunk 3 at byte 1234") whose declared uncompressed size is implausible:
+    above :data:`ALWAYS_PLAUSIBLE` and more than :data:`MAX_RATIO` times its ``compressed`` size; an
+    uncompressed chunk must declare exactly its size."""
+    if compression in ("", "none"):
+        if declared != compressed:
+            raise ChunkTooLarge(
+                f"{path}: {what} is stored uncompressed in {compressed} bytes but declares {declared}; the file is "
+                "corrupt — re-export the recording"
+            )
+        return
+    if declared > ALWAYS_PLAUSIBLE and declared > MAX_RATIO * max(compressed, 1):
+        raise ChunkTooLarge(
+            f"{path}: {what} declares {_size(declared)} uncompressed from {_size(compressed)} of {compression} "
+            f"(ratio {declared // max(compressed, 1)}:1, more than the {MAX_RATIO}:1 any sensor data reaches above "
+            f"{_size(ALWAYS_PLAUSIBLE)}); it is a decompression bomb or a corrupt chunk — not read; re-export the "
+            "recording from its source"
+        )
+
+
+class _Window(io.RawIOBase):
+    """Bytes [start, start + size) of an open file, as a read-only stream (the compressed data of a chunk)."""
+
+    def __init__(self, f: BinaryIO, start: int, size: int):
+        self.f, self.start, self.size, self.pos = f, start, size, 0
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, b: Any) -> int:
+        n = min(len(b), self.size - self.pos)
+        if n <= 0:
+            return 0
+        self.f.seek(self.start + self.pos)
+        data = self.f.read(n)
+        if not data:
+            raise EOFError("the file ends inside a chunk")
+        b[: len(data)] = data
+        self.pos += len(data)
+        return len(data)
+
+
+def open_stream(f: BinaryIO, start: int, size: int, compression: str) -> Any:
+    """A stream with ``read(n)`` (at most ``n`` bytes) of the decompressed data of the ``size`` compressed
+    bytes at ``start`` of ``f``. Unsupported compression raises ValueError."""
+    raw = _Window(f, start, size)
+    if compression in ("", "none"):
+        return raw
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdDecompressor().stream_reader(raw, read_size=READ_STEP, read_across_frames=True)
+    if compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.LZ4FrameFile(raw, mode="rb")
+    if compression == "bz2":
+        import bz2
+
+        return bz2.BZ2File(raw, mode="rb")
+    raise ValueError(f"unsupported chunk compression {compression!r}")
+
+
+def read_at_most(stream: Any, n: int) -> bytes:
+    """Up to ``n`` bytes of ``stream``, fewer only where it ends."""
+    out = bytearray()
+    while len(out) < n:
+        piece = stream.read(n - len(out))
+        if not piece:
+            break
+        out += piece
+    return bytes(out)
+
+
+def inflate(path: object, what: str, data: bytes, declared: int, compression: str) -> bytes:
+    """``data`` (a whole compressed chunk) decompressed, after :func:`check_declared`; refused where it
+    decompresses to more than ``declared`` bytes (at most ``declared`` + 1 are ever produced)."""
+    check_declared(path, what, declared, len(data), compression)
+    if compression in ("", "none"):
+        return data
+    out = read_at_most(open_stream(io.BytesIO(data), 0, len(data), compression), declared + 1)
+    if len(out) > declared:
+        raise ChunkTooLarge(too_much(path, what, declared))
+    return out
+
+
+def too_much(path: object, what: str, declared: int) -> str:
+    """The refusal of a chunk that decompresses to more than it declares."""
+    return (
+        f"{path}: {what} decompresses to more than the {_size(declared)} it declares (stopped there); it is a "
+        "decompression bomb or a corrupt chunk — not read; re-export the recording from its source"
+    )
