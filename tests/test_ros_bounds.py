@@ -14,7 +14,7 @@ from test_ros_sources import F4, TS1, TS2, header, navsat, write_mcap_ros2, writ
 from typer.testing import CliRunner
 
 from topotraj.cli.app import app
-from topotraj.toolkit.errors import InputFormatError
+from topotraj.toolkit.errors import InputFormatError, SourceError
 from topotraj.toolkit.sources.ros import RosRecording
 
 T0 = 1_700_000_000_000_000_000
@@ -267,11 +267,12 @@ def ros1_records(data: bytes, at: int) -> list[tuple[int, int, dict[bytes, bytes
     return out
 
 
-def ros1_bomb(path: Path, compression: str, *, declared: str, target: int = 2) -> Path:
+def ros1_bomb(path: Path, compression: str, *, declared: str, target: int = 2, closed: bool = False) -> Path:
     """A ROS1 bag written by rosbags (``compression`` chunks, one NavSatFix + cloud pair each), left as
     ``rosbag record`` leaves one it never closed (no index, so ``--salvage`` rebuilds it from its chunks), whose
     chunk ``target`` is replaced by a bomb: its records followed by :data:`BOMB` zero bytes, declaring the
-    records' size (``"records"``) or the bomb's (``"all"``)."""
+    records' size (``"records"``) or the bomb's (``"all"``). ``closed``: the bag keeps its index (read as it
+    is, through rosbags), and the bomb is its last chunk, so that only ``index_pos`` moves."""
     import bz2
 
     import lz4.frame
@@ -280,7 +281,8 @@ def ros1_bomb(path: Path, compression: str, *, declared: str, target: int = 2) -
     bag_header = ros1_records(bytes(data), 13)[0]
     (index_pos,) = struct.unpack("<Q", bag_header[2][b"index_pos"])
     records = ros1_records(bytes(data[:index_pos]), 13)
-    start, end, fields = [r for r in records if r[2][b"op"] == b"\x05"][target]
+    chunks = [r for r in records if r[2][b"op"] == b"\x05"]
+    start, end, fields = chunks[-1 if closed else target]
     assert fields[b"compression"] == compression.encode()
     (hlen,) = struct.unpack_from("<I", data, start)
     payload = bytes(data[start + 4 + hlen + 4 : end])
@@ -297,9 +299,12 @@ def ros1_bomb(path: Path, compression: str, *, declared: str, target: int = 2) -
         for f in (b"op=\x05", b"compression=" + compression.encode(), b"size=" + struct.pack("<I", size))
     )
     chunk = struct.pack("<I", len(header)) + header + struct.pack("<I", len(bomb)) + bomb
-    del data[index_pos:]  # cut where the index starts …
     at = data.index(b"index_pos=") + len(b"index_pos=")
-    data[at : at + 8] = bytes(8)  # … and say there is none
+    if closed:
+        struct.pack_into("<Q", data, at, index_pos + len(chunk) - (end - start))
+    else:
+        del data[index_pos:]  # cut where the index starts …
+        data[at : at + 8] = bytes(8)  # … and say there is none
     data[start:end] = chunk
     path.write_bytes(bytes(data))
     return path
@@ -330,3 +335,13 @@ def ros1_drive() -> list[tuple[str, int, object]]:
         t = T0 + k * DT
         out += [("/gps/fix", t, navsat(TS1, t, "gps", 48.0 + k * 1e-5, 11.0)), ("/points", t + 1, bent_cloud(TS1, t + 1))]
     return out
+
+
+@pytest.mark.parametrize("compression", ["bz2", "lz4"])
+def test_ros1_bag_read_through_its_index_refuses_a_chunk_declaring_512_mib(tmp_path, compression):
+    bag = ros1_bomb(tmp_path / "b.bag", compression, declared="all", closed=True)
+    with pytest.raises(SourceError) as e:
+        RosRecording(bag)
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"{bag}: the chunk at byte ")
+    assert re.search(r"declares 512\.\d MiB uncompressed from [\d.]+ \w+ of " + compression, msg) and "re-export" in msg

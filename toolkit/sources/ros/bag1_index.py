@@ -19,10 +19,10 @@ import struct
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO, Iterator
+from typing import BinaryIO, Iterable, Iterator
 
 from .damage import ROSBAG1_MAGIC
-from .inflate import inflate
+from .inflate import check_declared, inflate
 
 BAG_HEADER_BYTES = 4096
 """The bag header record and its padding, from the end of the magic line (what rosbag and rosbags write)."""
@@ -124,9 +124,16 @@ def parse_fields(header: bytes) -> dict[str, bytes]:
     return out
 
 
-def read_record(src: BinaryIO, data_limit: int) -> tuple[dict[str, bytes], bytes]:
-    """(header fields, data) of the record at ``src``'s position; RecordError where it is cut off or malformed.
-    ``data_limit``: the most data bytes the record may have (the rest of the file or chunk)."""
+def read_data_length(src: BinaryIO) -> int:
+    """The uint32 data length that follows a record's header."""
+    size = src.read(4)
+    if len(size) < 4:
+        raise RecordError("cut off in a record's data length", cut=True)
+    return int(struct.unpack("<I", size)[0])
+
+
+def read_header(src: BinaryIO) -> dict[str, bytes]:
+    """The header fields of the record at ``src``'s position (``src`` is left at its data length)."""
     head = src.read(4)
     if len(head) < 4:
         raise RecordError("cut off in a record header's length", cut=True)
@@ -139,10 +146,14 @@ def read_record(src: BinaryIO, data_limit: int) -> tuple[dict[str, bytes], bytes
     fields = parse_fields(header)
     if "op" not in fields or len(fields["op"]) != 1:
         raise RecordError("a record without an op code")
-    size = src.read(4)
-    if len(size) < 4:
-        raise RecordError("cut off in a record's data length", cut=True)
-    (m,) = struct.unpack("<I", size)
+    return fields
+
+
+def read_record(src: BinaryIO, data_limit: int) -> tuple[dict[str, bytes], bytes]:
+    """(header fields, data) of the record at ``src``'s position; RecordError where it is cut off or malformed.
+    ``data_limit``: the most data bytes the record may have (the rest of the file or chunk)."""
+    fields = read_header(src)
+    m = read_data_length(src)
     if m > data_limit:
         raise RecordError(f"a record claims {m} data bytes, more than are left", cut=True)
     data = src.read(m)
@@ -171,6 +182,24 @@ def decompress(kind: bytes, data: bytes, size: int, path: object = "", where: st
     if len(out) != size:
         raise RecordError(f"a chunk of {len(out)} bytes where its header says {size}")
     return out
+
+
+def check_chunk_sizes(path: Path, positions: Iterable[int]) -> None:
+    """Refuse (:class:`~.inflate.ChunkTooLarge`) a ROS1 bag whose chunk at one of ``positions`` (from its
+    index) declares an implausible uncompressed size (:func:`~.inflate.check_declared`), before rosbags
+    decompresses any: one read of each chunk's header. A header that does not parse is left to rosbags."""
+    with path.open("rb") as f:
+        for pos in sorted(positions):
+            f.seek(pos)
+            try:
+                fields = read_header(f)
+                if fields["op"][0] != OP_CHUNK:
+                    continue
+                stored, size = read_data_length(f), uint32(fields, "size")
+            except RecordError:
+                continue
+            kind = fields.get("compression", b"").decode("ascii", "replace")
+            check_declared(path, f"the chunk at byte {pos}", size, stored, kind)
 
 
 def chunk_records(records: bytes) -> Iterator[Connection | Message]:

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from ...errors import SourceError, reason
-from .bag1_index import RebuiltIndex, rebuild_index
+from .bag1_index import RebuiltIndex, check_chunk_sizes, rebuild_index
 from .base import Backend, RawMessage, TopicInfo, normalize_msgtype
 from .counts import count_mismatch, storage_counts
 from .lib_errors import SUMMARY_ERRORS, rosbags_errors
@@ -63,6 +63,8 @@ class RosbagsBackend(Backend):
             self.end_ns = int(self._reader.end_time) - 1
         if self._fmt in ("rosbag2", "db3"):
             self._count_storage()
+        elif self._fmt == "rosbag1":  # rosbags decompresses a chunk whole: none may claim an implausible size
+            check_chunk_sizes(self.path, [c.pos for r in self._reader.readers for c in getattr(r, "chunk_infos", ())])
 
     def _count_storage(self) -> None:
         """Counts and time span of a ROS 2 bag from its storage (sqlite3 rows, MCAP statistics) instead of

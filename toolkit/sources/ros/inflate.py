@@ -8,7 +8,8 @@ that topotraj's own code decompresses (:mod:`.mcap_chunks`, the streamed MCAP sc
 rebuilt for ``--salvage``) goes through here:
 
 - :func:`check_declared`: a chunk may declare up to :data:`ALWAYS_PLAUSIBLE` bytes whatever its compressed
-  size, and beyond that at most :data:`MAX_RATIO` times its compressed size. Sensor data compresses 1.5–10×;
+  size, and beyond that at most :data:`MAX_RATIO` times its compressed size. The real recordings in
+  shared/data/realdata have chunks of up to 8 MiB compressed 1.6–4.0× (zstd MCAP) and 5.9–6.2× (bz2 bag);
   100× over more than 64 MiB only arises from constant bytes.
 - :func:`open_stream` / :func:`inflate`: decompression read through a stream, at most the declared size
   plus one byte (so that more than declared is seen and refused, never held).

@@ -100,47 +100,23 @@ def clean_stamps(
 
 
 # -- what the metadata pass keeps of each pose-topic message (decoded once, in the pass) -----------
+def _stamped(raw: RawMessage, m: Any) -> tuple[int, int, str]:
+    """(header stamp ns, log time ns, frame) that every row of a stamped message starts with."""
+    return stamp_ns(m.header.stamp), raw.log_ns, frame_name(m.header.frame_id)
+
+
 def _row_navsatfix(raw: RawMessage, m: Any) -> tuple:
-    return (
-        stamp_ns(m.header.stamp),
-        raw.log_ns,
-        frame_name(m.header.frame_id),
-        m.latitude,
-        m.longitude,
-        m.altitude,
-        int(m.status.status),
-    )
+    return (*_stamped(raw, m), m.latitude, m.longitude, m.altitude, int(m.status.status))
 
 
 def _row_imu(raw: RawMessage, m: Any) -> tuple:
     q = m.orientation
-    return (
-        stamp_ns(m.header.stamp),
-        raw.log_ns,
-        frame_name(m.header.frame_id),
-        q.x,
-        q.y,
-        q.z,
-        q.w,
-        float(m.orientation_covariance[0]),
-    )
+    return (*_stamped(raw, m), q.x, q.y, q.z, q.w, float(m.orientation_covariance[0]))
 
 
 def _row_odometry(raw: RawMessage, m: Any) -> tuple:
     p, q = m.pose.pose.position, m.pose.pose.orientation
-    return (
-        stamp_ns(m.header.stamp),
-        raw.log_ns,
-        frame_name(m.header.frame_id),
-        frame_name(m.child_frame_id),
-        p.x,
-        p.y,
-        p.z,
-        q.x,
-        q.y,
-        q.z,
-        q.w,
-    )
+    return (*_stamped(raw, m), frame_name(m.child_frame_id), p.x, p.y, p.z, q.x, q.y, q.z, q.w)
 
 
 def _row_tf(raw: RawMessage, m: Any) -> tuple:
@@ -189,15 +165,9 @@ class FixRows:
     @classmethod
     def from_rows(cls, rows: list[tuple]) -> FixRows:
         a = np.array([r[3:] for r in rows], dtype=np.float64).reshape(-1, 4)
-        return cls(
-            _ints(rows, 0),
-            _ints(rows, 1),
-            first_frame([r[2] for r in rows]),
-            a[:, 0],
-            a[:, 1],
-            a[:, 2],
-            np.array([r[6] for r in rows], dtype=np.int64),
-        )
+        lat, lon, alt = a[:, 0], a[:, 1], a[:, 2]
+        status = np.array([r[6] for r in rows], dtype=np.int64)
+        return cls(_ints(rows, 0), _ints(rows, 1), first_frame([r[2] for r in rows]), lat, lon, alt, status)
 
 
 @dataclass(frozen=True)
