@@ -11,8 +11,9 @@ rebuilt for ``--salvage``) goes through here:
   size, and beyond that at most :data:`MAX_RATIO` times its compressed size. The real recordings in
   shared/data/realdata have chunks of up to 8 MiB compressed 1.6–4.0× (zstd MCAP) and 5.9–6.2× (bz2 bag);
   100× over more than 64 MiB only arises from constant bytes.
-- :func:`open_stream` / :func:`inflate`: decompression read through a stream, at most the declared size
-  plus one byte (so that more than declared is seen and refused, never held).
+- :func:`inflate` (whole chunks) and :func:`open_stream` (chunks read in part): at most the declared size
+  plus one byte is ever produced, so that more than declared is seen and refused, never held; a zstd
+  frame is decompressed in one call only once its header's content size is found within the declared size.
 
 What is refused raises :class:`ChunkTooLarge`, a :class:`~topotraj.toolkit.errors.SourceError` (one line naming
 the file, the chunk and what to do), which no fallback catches.
@@ -122,14 +123,56 @@ def read_at_most(stream: Any, n: int) -> bytes:
 
 def inflate(path: object, what: str, data: bytes, declared: int, compression: str) -> bytes:
     """``data`` (a whole compressed chunk) decompressed, after :func:`check_declared`; refused where it
-    decompresses to more than ``declared`` bytes (at most ``declared`` + 1 are ever produced)."""
+    decompresses to more than ``declared`` bytes (at most ``declared`` + 1 are ever produced).
+
+    One call where the format allows a bound: a zstd frame whose header gives its content size is checked
+    against ``declared`` and then decompressed at once (into exactly that size); lz4 and bz2 decompress with
+    ``max_length``; anything else (a zstd frame without a content size) through :func:`open_stream`.
+    """
     check_declared(path, what, declared, len(data), compression)
     if compression in ("", "none"):
         return data
-    out = read_at_most(open_stream(io.BytesIO(data), 0, len(data), compression), declared + 1)
+    limit = declared + 1
+    if compression == "zstd":
+        import zstandard
+
+        size = zstandard.frame_content_size(data)
+        if size > declared:
+            raise ChunkTooLarge(too_much(path, what, declared))
+        out = zstandard.ZstdDecompressor().decompress(data) if size >= 0 else _streamed(data, limit, compression)
+    elif compression == "lz4":
+        import lz4.frame
+
+        out = _bounded(lz4.frame.LZ4FrameDecompressor, data, limit)
+    elif compression == "bz2":
+        import bz2
+
+        out = _bounded(bz2.BZ2Decompressor, data, limit)
+    else:
+        out = _streamed(data, limit, compression)
     if len(out) > declared:
         raise ChunkTooLarge(too_much(path, what, declared))
     return out
+
+
+def _streamed(data: bytes, limit: int, compression: str) -> bytes:
+    return read_at_most(open_stream(io.BytesIO(data), 0, len(data), compression), limit)
+
+
+def _bounded(make: Any, data: bytes, limit: int) -> bytes:
+    """At most ``limit`` bytes of ``data``, a sequence of streams each read by a fresh ``make()`` decompressor
+    (bz2 and lz4 readers decode concatenated streams as one)."""
+    parts: list[bytes] = []
+    got = 0
+    while data and got < limit:
+        d = make()
+        part = d.decompress(data, max_length=limit - got)
+        parts.append(part)
+        got += len(part)
+        if not d.eof:  # the limit reached, or the data ends inside the stream
+            break
+        data = d.unused_data
+    return parts[0] if len(parts) == 1 else b"".join(parts)
 
 
 def too_much(path: object, what: str, declared: int) -> str:
