@@ -20,6 +20,7 @@ from topotraj.cli.ingest import ingest_command, label_command  # noqa: E402
 from topotraj.cli.inspect_cmd import inspect_command  # noqa: E402
 from topotraj.cli.predict import predict_command  # noqa: E402
 from topotraj.cli.synth import synth_app  # noqa: E402
+from topotraj.cli.track import track_command  # noqa: E402
 from topotraj.cli.train import train_command  # noqa: E402
 
 app.command("build-map")(build_map_command)
@@ -30,6 +31,7 @@ app.command("eval")(eval_command)
 app.command("predict")(predict_command)
 app.command("inspect")(inspect_command)
 app.command("demo")(demo_command)
+app.command("track")(track_command)
 app.add_typer(synth_app, name="synth")
 
 
