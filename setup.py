@@ -23,6 +23,8 @@ setup(
     package_dir=package_dir,
     package_data={
         "topotraj.toolkit": ["py.typed"],
+        # topotraj click's page and the vendored Leaflet (no CDN at run time)
+        "topotraj.toolkit.click": ["static/*.html", "static/*.js", "static/*.css", "static/leaflet/*", "static/leaflet/images/*"],
         "topotraj.models": ["py.typed", "configs/*.toml"],
         "topotraj.cli": ["py.typed"],
         "topotraj.schemas": ["*.json", "foxglove/*.json", "foxglove/README.md"],

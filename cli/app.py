@@ -14,6 +14,7 @@ app = typer.Typer(
 
 # Commands are registered explicitly so the imports show what the CLI depends on.
 from topotraj.cli.build_map import build_map_command  # noqa: E402
+from topotraj.cli.click_cmd import click_command  # noqa: E402
 from topotraj.cli.demo import demo_command  # noqa: E402
 from topotraj.cli.evaluate import eval_command  # noqa: E402
 from topotraj.cli.ingest import ingest_command, label_command  # noqa: E402
@@ -32,6 +33,7 @@ app.command("predict")(predict_command)
 app.command("inspect")(inspect_command)
 app.command("demo")(demo_command)
 app.command("track")(track_command)
+app.command("click")(click_command)
 app.add_typer(synth_app, name="synth")
 
 
