@@ -20,6 +20,7 @@ from ..sources import open_recording
 from ..sources.kitti import KittiRawDrive, read_velodyne_bin
 from ..track import PoseTrack
 from .lidar import LidarScan
+from .osm_writer import write_osm
 from .recording import RIGS, world_altitude, write_click_files, write_synthetic_kitti
 from .roads import RoadNetwork, curvy_network, grid_network, route_drive, rural_network
 from .ros_writers import Attitude, Extrinsics, SensorScan, write_bag, write_mcap
@@ -48,6 +49,13 @@ class SynthRequest:
     name: str = "synth"
 
 
+def network_for(req: SynthRequest) -> RoadNetwork:
+    """The generated road network of a request without ``from_drive`` (same seed, same network)."""
+    kind = req.network or ("rural" if req.env == "rural" else ("grid" if req.seed % 2 == 0 else "curvy"))
+    builders: dict[str, Callable[[int], RoadNetwork]] = {"grid": grid_network, "curvy": curvy_network, "rural": rural_network}
+    return builders[kind](req.seed)
+
+
 def scene(req: SynthRequest) -> tuple[World, PoseTrack]:
     """The world and the drive through it."""
     if req.from_drive is not None:
@@ -55,15 +63,14 @@ def scene(req: SynthRequest) -> tuple[World, PoseTrack]:
         if not track.crs.upper().startswith("EPSG:"):
             raise SourceError(f"{req.from_drive}: its poses are not georeferenced ({track.crs}); synth needs a GNSS track")
         return world_from_track(track, req.env, req.seed), track
-    kind = req.network or ("rural" if req.env == "rural" else ("grid" if req.seed % 2 == 0 else "curvy"))
-    builders: dict[str, Callable[[int], RoadNetwork]] = {"grid": grid_network, "curvy": curvy_network, "rural": rural_network}
-    net = builders[kind](req.seed)
+    net = network_for(req)
     drive = route_drive(net, req.seed, req.length_m)
     return world_from_network(net, drive, req.seed), drive.track
 
 
 def synthesise(req: SynthRequest, progress: Progress | None = None) -> dict[str, Path]:
-    """Render and write the recording; returns {"kitti"|"mcap"|"bag"|"hmi_csv"|"geojson"|"kml": path}."""
+    """Render and write the recording; returns {"kitti"|"mcap"|"bag"|"hmi_csv"|"geojson"|"kml"|"osm": path}
+    ("osm": the generated network as OSM XML, not written for ``from_drive``)."""
     for f in req.formats:
         if f not in FORMATS:
             raise ValueError(f"unknown format {f!r}; choose from {', '.join(FORMATS)}")
@@ -120,4 +127,6 @@ def synthesise(req: SynthRequest, progress: Progress | None = None) -> dict[str,
         if not keep_kitti:
             shutil.rmtree(kitti_base, ignore_errors=True)
     out.update(write_click_files(req.out / "clicks", world, req.name, seed=req.seed))
+    if req.from_drive is None:  # the network's ways as an OSM extract, for build-map --osm ... --along
+        out["osm"] = write_osm(network_for(req), req.out / "clicks" / f"{req.name}.osm")
     return out
