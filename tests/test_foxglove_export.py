@@ -60,14 +60,26 @@ def make_frames(n: int = 5, seed: int = 3) -> list[ExportFrame]:
 
 
 def read_back(path: Path) -> tuple[list[tuple], object]:
-    """[(schema, channel, message, decoded JSON)] in file order, and the summary; every message
-    validated against the schema the file carries."""
+    """[(schema, channel, message, decoded dict)] in file order, and the summary. JSON messages are validated
+    against the JSON Schema the file carries; protobuf ones decoded through the descriptors the file carries
+    (mcap-protobuf-support) and given as protobuf's JSON mapping (bytes as base64, field names as in the schema)."""
+    from google.protobuf.json_format import MessageToDict
+    from mcap_protobuf.decoder import DecoderFactory
+
     out = []
     validators = {}
+    protobuf = DecoderFactory()
+    decoders: dict = {}
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
         for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if schema.encoding == "protobuf":
+                if schema.id not in decoders:
+                    decoders[schema.id] = protobuf.decoder_for(channel.message_encoding, schema)
+                proto = decoders[schema.id](message.data)
+                out.append((schema, channel, message, MessageToDict(proto, preserving_proto_field_name=True)))
+                continue
             if schema.id not in validators:
                 doc = json.loads(schema.data)
                 cls = jsonschema.validators.validator_for(doc)
@@ -83,7 +95,7 @@ def read_back(path: Path) -> tuple[list[tuple], object]:
 def exported(tmp_path_factory) -> tuple[Path, list[ExportFrame], dict[str, int]]:
     path = tmp_path_factory.mktemp("fx") / "out" / "drive.mcap"
     frames = make_frames()
-    with FoxgloveExport(path, origin=ORIGIN, metadata={"recording": "synthetic", "utm_crs": "EPSG:32632"}) as ex:
+    with FoxgloveExport(path, origin=ORIGIN, metadata={"recording": "synthetic", "utm_crs": "EPSG:32632"}, encoding="json") as ex:
         for fr in frames:
             ex.write(fr)
     counts = ex.close()  # idempotent: the second close reports the same counts
@@ -257,7 +269,7 @@ def test_default_origin_and_a_missing_scene_is_deleted(tmp_path):
     frames = make_frames(3)
     frames[1].future = frames[1].past = None
     del frames[1].predictions["const vel"]
-    with FoxgloveExport(path, image="jpeg") as ex:
+    with FoxgloveExport(path, image="jpeg", encoding="json") as ex:
         for fr in frames:
             ex.write(fr)
     messages, _ = read_back(path)

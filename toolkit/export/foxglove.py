@@ -1,6 +1,14 @@
-"""Foxglove MCAP export: the BEV, route, ground truth, predictions and LiDAR of a recording's frames
-as JSON-encoded messages with Foxglove's own JSON Schemas (vendored in ``topotraj.schemas``, folder
-``foxglove``), so the Foxglove app shows them in its 3-D and Image panels with no extension.
+"""Foxglove MCAP export: the BEV, route, ground truth, predictions and LiDAR of a recording's frames as
+Foxglove's own messages, so the Foxglove app shows them in its 3-D, Image and Map panels with no extension.
+
+Encoding: protobuf with Foxglove's official schemas (``foxglove-schemas-protobuf``; :mod:`.foxglove_protobuf`)
+by default, images and point clouds as raw bytes; ``encoding="json"`` writes the JSON messages with Foxglove's
+JSON Schemas (vendored in ``topotraj.schemas``, folder ``foxglove``; bytes then base64). Messages are built as
+dicts shaped like the JSON Schemas either way, so both encodings carry the same content.
+
+With the recording's ``crs``, every frame also has the vehicle's ``foxglove.LocationFix`` (WGS84) and the route
+and each model's modes as ``foxglove.GeoJSON`` (WGS84 lon/lat), which the Map panel draws (protobuf only: the
+JSON Schemas of those two are not vendored).
 
 Frames: ``map`` is UTM minus an origin (x east, y north, metres; the origin keeps coordinates small for
 the 3-D view's float precision); ``base_link`` is the vehicle after ROS REP-103 (x forward, y left,
@@ -39,6 +47,10 @@ TOPIC_ROUTE = "/topotraj/route"
 TOPIC_GROUND_TRUTH = "/topotraj/ground_truth"
 TOPIC_PREDICTION = "/topotraj/prediction/"  # + sanitised model name
 TOPIC_LIDAR = "/topotraj/lidar"
+TOPIC_FIX = "/topotraj/fix"
+TOPIC_ROUTE_GEOJSON = "/topotraj/route_geojson"
+TOPIC_PREDICTION_GEOJSON = "/topotraj/prediction_geojson/"  # + sanitised model name
+ENCODINGS = ("protobuf", "json")
 
 IMAGE_FORMATS = {"png": ".png", "jpeg": ".jpg", "webp": ".webp"}
 """Foxglove CompressedImage ``format`` → OpenCV encoder extension."""
@@ -222,7 +234,8 @@ def scene_clear(t_ns: int) -> dict:
 
 def bev_image(bev: np.ndarray, t_ns: int, fmt: str = "png") -> dict:
     """foxglove.CompressedImage of a BEV (3, H, W) uint8 (intensity, height, density), drawn as
-    toolkit/eval/render.py does: B = density, G = height, R = intensity, row 0 the farthest ahead."""
+    toolkit/eval/render.py does: B = density, G = height, R = intensity, row 0 the farthest ahead.
+    ``data`` is the encoded image's bytes (base64 only in the JSON encoding)."""
     b = np.asarray(bev)
     if b.ndim != 3 or b.shape[0] != 3:
         raise ValueError(f"BEV must have shape (3, H, W), got {b.shape}")
@@ -235,14 +248,14 @@ def bev_image(bev: np.ndarray, t_ns: int, fmt: str = "png") -> dict:
     return {
         "timestamp": stamp(t_ns),
         "frame_id": BASE_FRAME,
-        "data": base64.b64encode(buf.tobytes()).decode("ascii"),
+        "data": buf.tobytes(),
         "format": fmt,
     }
 
 
 def point_cloud(points: np.ndarray, t_ns: int) -> dict:
     """foxglove.PointCloud of a scan (N, 4) x right, y forward, z up (m), intensity [0, 1], in base_link:
-    little-endian float32 x, y, z, intensity per point, 16 bytes apart."""
+    little-endian float32 x, y, z, intensity per point, 16 bytes apart (``data``: bytes)."""
     p = np.asarray(points)
     if p.ndim != 2 or p.shape[1] != 4:
         raise ValueError(f"LiDAR points must have shape (N, 4), got {p.shape}")
@@ -255,7 +268,7 @@ def point_cloud(points: np.ndarray, t_ns: int) -> dict:
         "pose": IDENTITY_POSE,
         "point_stride": POINT_STRIDE,
         "fields": [{"name": n, "offset": 4 * i, "type": FLOAT32} for i, n in enumerate(POINT_FIELDS)],
-        "data": base64.b64encode(packed.tobytes()).decode("ascii"),
+        "data": packed.tobytes(),
     }
 
 
@@ -324,6 +337,68 @@ def prediction_update(model: str, modes: np.ndarray, probs: np.ndarray, t_ns: in
     return scene_update([scene_entity(t_ns, "prediction", lines, texts, meta)])
 
 
+# -- on a map (WGS84) -------------------------------------------------------------------------------------
+def _hex(c: tuple[float, float, float, float]) -> str:
+    return "#" + "".join(f"{int(round(255 * float(v))):02x}" for v in c[:3])
+
+
+def location_fix(lat: float, lon: float, t_ns: int) -> dict:
+    """foxglove.LocationFix at WGS84 ``lat``, ``lon`` (deg): no altitude, covariance unknown."""
+    return {
+        "timestamp": stamp(t_ns),
+        "frame_id": BASE_FRAME,
+        "latitude": float(lat),
+        "longitude": float(lon),
+        "altitude": 0.0,
+        "position_covariance": [0.0] * 9,
+        "position_covariance_type": 0,  # UNKNOWN
+    }
+
+
+def _line_feature(lonlat: np.ndarray, name: str, rgba: tuple[float, float, float, float], weight: float) -> dict:
+    style = {"color": _hex(rgba), "opacity": round(float(rgba[3]), 3), "weight": weight}
+    coords = [[round(float(lon), 9), round(float(lat), 9)] for lon, lat in lonlat]
+    return {
+        "type": "Feature",
+        "properties": {"name": name, "style": style},
+        "geometry": {"type": "LineString", "coordinates": coords},
+    }
+
+
+def geojson_message(features: list[dict]) -> dict:
+    """foxglove.GeoJSON: a FeatureCollection (RFC 7946, WGS84 lon/lat) as text."""
+    return {"geojson": json.dumps({"type": "FeatureCollection", "features": features}, separators=(",", ":"))}
+
+
+def map_messages(frame: ExportFrame, pose: np.ndarray, crs: str, t_ns: int) -> list[tuple[str, str, dict]]:
+    """The frame on a map: the vehicle's LocationFix, the route and each model's modes as GeoJSON (WGS84),
+    all projected from ``crs`` in one pyproj call."""
+    from ..geo import ego_to_world, utm_to_wgs84
+
+    lines = [("route", finite_rows(frame.route))]
+    for model, (modes, _) in frame.predictions.items():
+        lines += [(model, finite_rows(m)) for m in np.asarray(modes, np.float64)]
+    world = [pose[None, :2]] + [ego_to_world(xy, pose) for _, xy in lines]
+    latlon = utm_to_wgs84(np.concatenate(world), crs)
+    lonlat = np.split(latlon[:, ::-1], np.cumsum([len(w) for w in world])[:-1])
+    out = [(TOPIC_FIX, "LocationFix", location_fix(latlon[0, 0], latlon[0, 1], t_ns))]
+    route = [_line_feature(lonlat[1], "route", ROUTE_RGBA, 4.0)] if len(lonlat[1]) >= 2 else []
+    out.append((TOPIC_ROUTE_GEOJSON, "GeoJSON", geojson_message(route)))
+    at = 2
+    for model, (modes, probs) in frame.predictions.items():
+        feats = []
+        for k, prob in enumerate(np.asarray(probs, np.float64).reshape(-1)):
+            p = float(np.clip(prob, 0.0, 1.0)) if np.isfinite(prob) else 0.0
+            if len(lonlat[at + k]) >= 2:
+                feats.append(
+                    _line_feature(lonlat[at + k], f"{model} mode {k} p={float(prob):.2f}", mode_rgba(k, p), 2.0 + 3.0 * p)
+                )
+        at += len(modes)
+        topic = TOPIC_PREDICTION_GEOJSON + model_topic(model)[len(TOPIC_PREDICTION) :]
+        out.append((topic, "GeoJSON", geojson_message(feats)))
+    return out
+
+
 # -- the file -------------------------------------------------------------------------------------------
 def _open_writer(stream) -> tuple[Writer, str]:
     """A chunked MCAP writer with the best compression this installation has: zstd, lz4, else none."""
@@ -343,7 +418,10 @@ class FoxgloveExport:
 
     ``origin`` (2,) UTM x, y (m) is subtracted from every pose so ``map`` has small coordinates
     (default: the first frame's pose). It is stored, with ``metadata``, in the MCAP metadata record
-    "topotraj". ``image`` is the BEV's compression: "png" (lossless), "jpeg" or "webp".
+    "topotraj". ``image`` is the BEV's compression: "png" (lossless), "jpeg" or "webp". ``encoding``:
+    "protobuf" (Foxglove's official protobuf schemas, the default) or "json" (Foxglove's JSON Schemas). ``crs``:
+    the projected CRS of the poses (e.g. "EPSG:32632"); with it, and protobuf, every frame also gets the vehicle's
+    LocationFix and the route and predictions as GeoJSON for the Map panel.
     """
 
     def __init__(
@@ -352,11 +430,21 @@ class FoxgloveExport:
         origin: np.ndarray | None = None,
         metadata: dict[str, str] | None = None,
         image: str = "png",
+        encoding: str = "protobuf",
+        crs: str | None = None,
     ) -> None:
         if image not in IMAGE_FORMATS:
             raise ValueError(f"image format {image!r} is not one of {sorted(IMAGE_FORMATS)}")
+        if encoding not in ENCODINGS:
+            raise ValueError(f"encoding {encoding!r} is not one of {list(ENCODINGS)}")
         self.path = Path(path)
         self.image = image
+        self.encoding = encoding
+        self.crs = crs or None
+        if encoding == "protobuf":
+            from . import foxglove_protobuf  # fails here, before a file is opened, where the package is missing
+
+            self._pb = foxglove_protobuf
         self._origin: np.ndarray | None = None
         if origin is not None:
             self._origin = np.asarray(origin, dtype=np.float64).reshape(-1)
@@ -386,16 +474,25 @@ class FoxgloveExport:
     def _channel(self, topic: str, schema: str) -> int:
         if topic not in self._channel_ids:
             if schema not in self._schema_ids:
-                self._schema_ids[schema] = self._writer.register_schema(
-                    name=schema_title(schema), encoding="jsonschema", data=schema_bytes(schema)
-                )
+                if self.encoding == "protobuf":
+                    name, enc, data = self._pb.full_name(schema), "protobuf", self._pb.schema_data(schema)
+                else:
+                    name, enc, data = schema_title(schema), "jsonschema", schema_bytes(schema)
+                self._schema_ids[schema] = self._writer.register_schema(name=name, encoding=enc, data=data)
             self._channel_ids[topic] = self._writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=self._schema_ids[schema]
+                topic=topic, message_encoding=self.encoding, schema_id=self._schema_ids[schema]
             )
         return self._channel_ids[topic]
 
+    def _encode(self, schema: str, message: dict) -> bytes:
+        if self.encoding == "protobuf":
+            return self._pb.to_protobuf(schema, message).SerializeToString()
+        if isinstance(message.get("data"), bytes):  # JSON carries bytes as base64
+            message = {**message, "data": base64.b64encode(message["data"]).decode("ascii")}
+        return json.dumps(message, separators=(",", ":"), allow_nan=False).encode("utf-8")
+
     def _publish(self, topic: str, schema: str, message: dict, t_ns: int) -> None:
-        data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode("utf-8")
+        data = self._encode(schema, message)
         channel = self._channel(topic, schema)
         seq = self._counts.get(topic, 0)
         self._writer.add_message(channel_id=channel, log_time=t_ns, data=data, publish_time=t_ns, sequence=seq)
@@ -443,6 +540,8 @@ class FoxgloveExport:
             messages.append((topic, "SceneUpdate", update))
         if frame.points is not None:
             messages.append((TOPIC_LIDAR, "PointCloud", point_cloud(frame.points, t_ns)))
+        if self.crs is not None and self.encoding == "protobuf":
+            messages += map_messages(frame, pose, self.crs, t_ns)
         for topic, schema, message in messages:
             self._publish(topic, schema, message, t_ns)
         self._shown = {topic for topic, update in scenes.items() if update["entities"]}

@@ -26,7 +26,7 @@ class StoreExporter:
         with_lidar: add each keyframe's scan, re-read from ``store.attrs["source"]["path"]``.
     """
 
-    def __init__(self, path: Path | str, store: ShardStore, with_lidar: bool = False):
+    def __init__(self, path: Path | str, store: ShardStore, with_lidar: bool = False, image: str = "png"):
         self.store = store
         self.recording = _open_source(store) if with_lidar else None
         meta = {
@@ -34,7 +34,7 @@ class StoreExporter:
             "recording": str(store.attrs.get("source", {}).get("path", "")),
             "crs": str(store.attrs.get("crs", "")),
         }
-        self.writer = FoxgloveExport(path, metadata=meta)
+        self.writer = FoxgloveExport(path, metadata=meta, image=image, crs=store.attrs.get("crs") or None)
 
     def write(self, batch: EvalBatch, predictions: dict[str, Prediction]) -> None:
         """One frame per row of ``batch``; ``predictions`` maps each predictor's name to its output."""
@@ -110,15 +110,16 @@ def export_results(
     models: list[tuple[str, list[RecordingResult]]],
     with_lidar: bool = False,
     chunk: int = 64,
+    image: str = "png",
 ) -> list[Path]:
-    """Eval's export: the first offset's predictions of every predictor, a frame per sample."""
+    """Eval's export: the first offset's predictions of every predictor, a frame per sample (BEV as ``image``)."""
     out = []
     for si, (store, target) in enumerate(zip(stores, mcap_paths(path, stores))):
         firsts = [(name, first) for name, results in models if (first := results[si].first) is not None]
         if not firsts:
             continue
         batch = firsts[0][1][0]
-        exporter = StoreExporter(target, store, with_lidar)
+        exporter = StoreExporter(target, store, with_lidar, image)
         try:
             for a in range(0, len(batch), chunk):
                 rows = np.arange(a, min(a + chunk, len(batch)))
