@@ -101,3 +101,16 @@ def test_refuses_where_no_way_is_near(city, tmp_path):
     r = runner.invoke(app, ["build-map", "--along", str(osm), "-o", str(d / "x.geojson")])
     assert r.exit_code == 1 and "--osm and --along go together" in r.output
     assert not (d / "x.geojson").exists()
+
+
+def test_the_osm_extract_synth_writes_matches_its_drive(tmp_path):
+    """``topotraj synth`` writes its network as ``<name>.osm`` (network_for is what its scene is built on); the
+    drive it renders, matched to that extract, follows its own edges — here through bent and wiggling streets."""
+    from topotraj.toolkit.synth.synthesise import SynthRequest, network_for
+
+    req = SynthRequest(out=tmp_path, seed=1, length_m=300.0)  # odd seed: the curvy old-town network
+    net = network_for(req)
+    drive = route_drive(net, req.seed, req.length_m)
+    osm = write_osm(net, tmp_path / "synth.osm")
+    _, result = build_map_along([osm], _driven(drive.track.xy, drive.track.crs), 2.0)
+    assert result.ways == [way_id(e) for e in drive.edge_sequence]
