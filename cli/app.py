@@ -43,12 +43,14 @@ def _main(
 # Commands are registered explicitly so the imports show what the CLI depends on.
 from topotraj.cli._common import examples  # noqa: E402
 from topotraj.cli.build_map import build_map_command  # noqa: E402
+from topotraj.cli.click_cmd import click_command  # noqa: E402
 from topotraj.cli.demo import demo_command  # noqa: E402
 from topotraj.cli.evaluate import eval_command  # noqa: E402
 from topotraj.cli.ingest import ingest_command, label_command  # noqa: E402
 from topotraj.cli.inspect_cmd import inspect_command  # noqa: E402
 from topotraj.cli.predict import predict_command  # noqa: E402
 from topotraj.cli.synth import synth_app  # noqa: E402
+from topotraj.cli.track import track_command  # noqa: E402
 from topotraj.cli.train import train_command, train_epilog  # noqa: E402
 
 app.command("build-map", epilog=examples("topotraj build-map clicks.csv -o map.geojson --spacing 2"))(build_map_command)
@@ -73,6 +75,12 @@ app.command(
 )(predict_command)
 app.command("inspect", epilog=examples("topotraj inspect shards/ --verify", "topotraj inspect drive.mcap"))(inspect_command)
 app.command("demo", epilog=examples("topotraj demo --out demo-output --epochs 16"))(demo_command)
+app.command("track", epilog=examples("topotraj track drive.mcap -o track.gpx", "topotraj track shards/drive.zarr -o track.geojson"))(
+    track_command
+)
+app.command("click", epilog=examples("topotraj click shards/drive.zarr -o map.geojson", "topotraj click drive.mcap --map map.geojson"))(
+    click_command
+)
 app.add_typer(
     synth_app,
     name="synth",
