@@ -75,12 +75,12 @@ app.command(
 )(predict_command)
 app.command("inspect", epilog=examples("topotraj inspect shards/ --verify", "topotraj inspect drive.mcap"))(inspect_command)
 app.command("demo", epilog=examples("topotraj demo --out demo-output --epochs 16"))(demo_command)
-app.command("track", epilog=examples("topotraj track drive.mcap -o track.gpx", "topotraj track shards/drive.zarr -o track.geojson"))(
-    track_command
-)
-app.command("click", epilog=examples("topotraj click shards/drive.zarr -o map.geojson", "topotraj click drive.mcap --map map.geojson"))(
-    click_command
-)
+app.command(
+    "track", epilog=examples("topotraj track drive.mcap -o track.gpx", "topotraj track shards/drive.zarr -o track.geojson")
+)(track_command)
+app.command(
+    "click", epilog=examples("topotraj click shards/drive.zarr -o map.geojson", "topotraj click drive.mcap --map map.geojson")
+)(click_command)
 app.add_typer(
     synth_app,
     name="synth",
