@@ -182,6 +182,31 @@ def inspect_ros(path: Path) -> bool:
     return not info["notes"].get("salvaged")
 
 
+def is_run_folder(path: Path) -> bool:
+    return path.is_dir() and ((path / "run.json").is_file() or (path / "checkpoints").is_dir())
+
+
+def inspect_run(path: Path, verify: bool) -> bool:
+    """A run folder of ``topotraj train``: what it holds; with ``verify``, one verdict per file."""
+    from topotraj.models.training.verify import verify_run
+
+    meta = json.loads((path / "run.json").read_text()) if (path / "run.json").is_file() else {}
+    console.print(
+        escape(f"run {path}: model {meta.get('model', '?')} ({meta.get('profile', '?')} profile), ")
+        + escape(
+            f"{len(meta.get('stores', []))} training stores, {meta.get('samples', '?')} samples, world size {meta.get('world_size', '?')}"
+        )
+    )
+    if not verify:
+        console.print("pass --verify to read every checkpoint back and check its checksums", soft_wrap=True)
+        return True
+    verdicts = verify_run(path)
+    for v in verdicts:
+        style = "" if v.ok else "[red]"
+        console.print(f"{style}verify:{'[/]' if style else ''} {escape(f'{v.path.relative_to(path)}: {v.text}')}", soft_wrap=True)
+    return all(v.ok for v in verdicts)
+
+
 def write_preview(store_path: Path, out: Path, count: int) -> Path:
     """A PNG of ``count`` samples spread over the store: BEV, route (blue), ground truth (red), past (grey)."""
     from topotraj.toolkit.eval.render import mosaic, sample_panel, write_png
@@ -216,22 +241,27 @@ def write_preview(store_path: Path, out: Path, count: int) -> Path:
 
 @user_errors
 def inspect_command(
-    path: Path = typer.Argument(..., help="A shard store (or a folder of them), a map file or a recording."),
+    path: Path = typer.Argument(..., help="A shard store (or a folder of them), a map file, a recording or a train run folder."),
     preview: Optional[Path] = typer.Option(
         None, "--preview", help="Stores: write a PNG of a few samples (BEV, route blue, ground truth red, past grey)."
     ),
     samples: int = typer.Option(6, "--samples", min=1, help="How many samples the preview shows."),
     verify: bool = typer.Option(
-        False, "--verify", help="Stores: read every chunk of every array and check checksums, shapes, dtypes and attributes."
+        False,
+        "--verify",
+        help="Stores: read every chunk of every array and check checksums, shapes, dtypes and attributes. "
+        "Run folders: every checkpoint's checksums and weights, run.json, config.toml, log.csv.",
     ),
 ) -> None:
-    """Summarise a store, a map or a recording and validate it against its schema."""
+    """Summarise a store, a map, a recording or a run folder and validate it (its schema; --verify: every byte)."""
     if not path.exists():
         fail(f"{path} does not exist")
     ok = True
     if path.name.endswith(PARTIAL_SUFFIX) and path.is_dir():
         fail(describe_partial(path))
-    if path.suffix in (".geojson", ".json") and path.is_file():
+    if is_run_folder(path):
+        ok = inspect_run(path, verify)
+    elif path.suffix in (".geojson", ".json") and path.is_file():
         ok = inspect_map(path)
     elif (path / "zarr.json").is_file() or (path.is_dir() and any(path.glob("*.zarr*"))):
         stores = find_stores(path)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING, List, Optional
@@ -11,7 +12,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextC
 
 from topotraj.models.config import MODEL_NAMES, PROFILES, load_config
 
-from ._common import console, err_console, user_errors
+from ._common import console, err_console, fail, user_errors
 
 if TYPE_CHECKING:  # torch is imported by the commands that need it, not by every topotraj start
     from topotraj.models.training.run import TrainRequest, TrainResult
@@ -40,7 +41,7 @@ def train_command(
     device: str = typer.Option("cpu", "--device", help="cpu | cuda (| cuda:N)."),
 ) -> None:
     """Train a model on labelled LiDAR stores; every epoch writes checkpoints/last.pt (and best.pt)."""
-    from topotraj.models.training.run import TrainRequest
+    from topotraj.models.training.run import TrainingInterrupted, TrainRequest
 
     sets = list(overrides or [])
     if model:
@@ -51,7 +52,10 @@ def train_command(
         sets.append(f"train.seed={seed}")
     cfg = load_config(config, sets)
     req = TrainRequest(data=list(data), out=out, cfg=cfg, val=list(val or []), resume=resume, device=device, until_epoch=until)
-    train_with_bars(req)
+    try:
+        train_with_bars(req)
+    except TrainingInterrupted as e:  # 130 for SIGINT, 143 for SIGTERM, as a shell reports a signal
+        fail(str(e), 128 + e.signum if e.signum else 1)
 
 
 def train_with_bars(req: TrainRequest) -> TrainResult:
@@ -76,7 +80,8 @@ def train_with_bars(req: TrainRequest) -> TrainResult:
     def on_step(epoch: int, done: int, total: int, info: dict[str, float]) -> None:
         if epoch not in task:
             task[epoch] = bars.add_task(f"epoch {epoch}", total=total, info="")
-        bars.update(task[epoch], completed=done, info=f"loss {info['loss']:.4f} · {info['samples_per_s']:.0f} samples/s")
+        loss = f"loss {info['loss']:.4f}" if math.isfinite(info["loss"]) else "loss …"  # the running mean, once synchronised
+        bars.update(task[epoch], completed=done, info=f"{loss} · {info['samples_per_s']:.0f} samples/s")
 
     def on_epoch(epoch: int, row: dict[str, float]) -> None:
         val_txt = "".join(f" · {k[4:]} {row[k]:.3f}" for k in ("val_FDE", "val_minADE_1", "val_HitRate_1") if k in row)

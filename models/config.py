@@ -11,6 +11,7 @@ word is a string). Grid and label parameters are *not* configured here: they com
 from __future__ import annotations
 
 import json
+import math
 import sys
 from dataclasses import asdict, dataclass, field, fields, replace
 from importlib import resources
@@ -180,6 +181,7 @@ def config_from_dict(doc: dict, where: str) -> Config:
         raise ConfigError(
             f"{where}: {problems[0].replace('/', '.', 1)}" + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else "")
         )
+    _check_values(doc, where)
     kwargs: dict[str, Any] = {"profile": doc.get("profile", "custom")}
     for section, cls in _SECTIONS.items():
         values = dict(doc.get(section, {}))
@@ -190,6 +192,23 @@ def config_from_dict(doc: dict, where: str) -> Config:
     if "grid" in doc:
         kwargs["grid"] = dict(doc["grid"])
     return Config(**kwargs)
+
+
+def _check_values(doc: dict, where: str) -> None:
+    """What the schema cannot say: every number finite (``--set train.lr=nan`` parses as a TOML float and
+    passes ``exclusiveMinimum``), and attention heads that divide the model width."""
+    for section, values in doc.items():
+        for key, v in values.items() if isinstance(values, dict) else []:
+            for x in v if isinstance(v, list) else [v]:
+                if isinstance(x, float) and not math.isfinite(x):
+                    raise ConfigError(f"{where}: {section}.{key} = {x}: must be a finite number")
+    model = doc.get("model", {})
+    d_model, heads = model.get("d_model", ModelConfig.d_model), model.get("heads", ModelConfig.heads)
+    if d_model % heads:
+        raise ConfigError(
+            f"{where}: model.heads = {heads} does not divide model.d_model = {d_model} (attention splits the width "
+            f"into equal heads); choose heads among {', '.join(str(h) for h in range(1, d_model + 1) if d_model % h == 0)}"
+        )
 
 
 def load_config(name_or_path: str | Path = "lite", overrides: Sequence[str] = ()) -> Config:

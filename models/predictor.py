@@ -50,14 +50,21 @@ class LoadedModel:
 def load_model(path: Path | str, device: str | torch.device = "cpu") -> LoadedModel:
     """A run folder (its best checkpoint) or a checkpoint file → the model on ``device``."""
     ckpt_path = resolve_checkpoint(Path(path))
-    state = load_checkpoint(ckpt_path)
+    state = load_checkpoint(ckpt_path)  # format, keys, checksums, finite weights
+    if not isinstance(state["config"], dict):
+        raise StoreError(f"{ckpt_path} holds no config table; use a checkpoint written by topotraj train")
     cfg = config_from_dict(state["config"], f"the config stored in {ckpt_path}")
-    grid, params = BevGrid.from_dict(state["grid"]), LabelParams.from_dict(state["label_params"])
-    buffers = {k: v.numpy() for k, v in state.get("buffers", {}).items()}
+    try:
+        grid, params = BevGrid.from_dict(state["grid"]), LabelParams.from_dict(state["label_params"])
+        buffers = {k: v.numpy() for k, v in state.get("buffers", {}).items()}
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        raise StoreError(
+            f"{ckpt_path}: its grid, label parameters or buffers are unreadable ({reason(e, 120)}); retrain"
+        ) from None
     model, _ = build_model(cfg, grid, params, buffers)
     try:
         model.load_state_dict(state["model"])
-    except RuntimeError as e:
+    except (RuntimeError, TypeError, AttributeError) as e:
         raise StoreError(f"{ckpt_path}: the weights do not fit model {cfg.model.name} as configured ({reason(e, 160)})") from None
     model.to(device).eval()
     return LoadedModel(model, cfg, grid, params, ckpt_path, int(state.get("epoch", 0)))

@@ -9,7 +9,6 @@ detected (:mod:`.verify`); reads that fail become one-line :class:`StoreError` m
 
 from __future__ import annotations
 
-import fcntl
 import os
 import shutil
 import time
@@ -23,6 +22,7 @@ from zarr.codecs import BloscCodec, Crc32cCodec
 from zarr.core.array_spec import ArrayConfig
 
 from ..errors import StoreError, reason
+from ..files import exclusive_lock
 from .layout import PARTIAL_SUFFIX, SCHEMA_NAME, SCHEMA_VERSION, STORE_SUFFIX, ArraySpec, chunking
 from .verify import INTEGRITY, layout_problems, missing_chunks
 
@@ -167,14 +167,6 @@ def recover_store(final: Path) -> str | None:
     return f"{final}: finished a store swap interrupted by a kill ({part.name} renamed to {final.name})"
 
 
-def _same_file(f: Any, path: Path) -> bool:
-    """True when open file ``f`` is still the file at ``path`` (not unlinked by a finishing writer)."""
-    try:
-        return os.fstat(f.fileno()).st_ino == os.stat(path).st_ino
-    except FileNotFoundError:
-        return False
-
-
 @contextmanager
 def store_lock(final: Path) -> Iterator[Path]:
     """Hold an exclusive lock on the store ``final`` while it is written (``fcntl.flock`` of the file
@@ -183,22 +175,12 @@ def store_lock(final: Path) -> Iterator[Path]:
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
     lock = final.with_name(final.name + LOCK_SUFFIX)
-    with open(lock, "a") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            held = not _same_file(f, lock)  # locked a file another writer just removed
-        except BlockingIOError:
-            held = True
-        if held:
-            raise StoreError(
-                f"{final} is being written by another topotraj ingest or label (lock {lock.name} is held); "
-                "wait for it to finish or write to another -o folder"
-            )
-        try:
-            yield lock
-        finally:
-            lock.unlink(missing_ok=True)  # while still locked: a waiting opener sees the inode change
-            fcntl.flock(f, fcntl.LOCK_UN)
+    busy = StoreError(
+        f"{final} is being written by another topotraj ingest or label (lock {lock.name} is held); "
+        "wait for it to finish or write to another -o folder"
+    )
+    with exclusive_lock(lock, lambda: busy) as held:
+        yield held
 
 
 def clone_store_for_rewrite(src: Path, keep: Iterable[str]) -> zarr.Group:
