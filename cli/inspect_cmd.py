@@ -190,7 +190,11 @@ def inspect_run(path: Path, verify: bool) -> bool:
     """A run folder of ``topotraj train``: what it holds; with ``verify``, one verdict per file."""
     from topotraj.models.training.verify import verify_run
 
-    meta = json.loads((path / "run.json").read_text()) if (path / "run.json").is_file() else {}
+    try:
+        meta = json.loads((path / "run.json").read_text())
+        meta = meta if isinstance(meta, dict) else {}
+    except (OSError, ValueError):  # missing or damaged: --verify says which
+        meta = {}
     console.print(
         escape(f"run {path}: model {meta.get('model', '?')} ({meta.get('profile', '?')} profile), ")
         + escape(

@@ -438,7 +438,7 @@ def small_disk(tmp_path):
     if proc.returncode:
         pytest.skip(f"cannot mount a tmpfs here: {proc.stderr.strip()}")
     yield mnt
-    subprocess.run(["umount", "-l", str(mnt)], check=True)
+    subprocess.run(["umount", str(mnt)], check=True)  # busy if a failed write kept its file open
 
 
 def test_a_full_disk_is_one_line_and_leaves_no_temporary_file(stores, small_disk):

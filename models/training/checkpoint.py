@@ -116,16 +116,19 @@ def save_checkpoint(state: dict[str, Any], path: Path) -> None:
     doc = {"format": FORMAT, "format_version": FORMAT_VERSION, **state}
     doc["checksums"] = checksums(doc)
     tmp = _tmp_path(path)
+    failure = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         torch.save(doc, tmp)
         os.replace(tmp, path)
     except (OSError, RuntimeError) as e:  # torch's zip writer reports a full disk as RuntimeError
+        failure = reason(e, 120)
+    if failure is not None:  # outside the except block: its traceback (holding torch's open writer) is gone
         tmp.unlink(missing_ok=True)
         raise StoreError(
-            f"cannot write checkpoint {path} ({reason(e, 120)}{_free_space(path.parent)}); the previous checkpoint is "
+            f"cannot write checkpoint {path} ({failure}{_free_space(path.parent)}); the previous checkpoint is "
             "kept; free space on that disk or choose a writable --out, then rerun with --resume"
-        ) from None
+        )
 
 
 def _free_space(folder: Path) -> str:

@@ -188,6 +188,7 @@ class Data:
     train_paths: list[Path]
     val_paths: list[Path]
     meta: dict[str, Any]
+    best_metric: str  # what best.pt minimises: "val_FDE", or "loss" without validation samples
 
 
 def _data(req: TrainRequest, env: dist_env.DistEnv, device: torch.device, note: Callable[[str], None]) -> Data:
@@ -214,8 +215,9 @@ def _data(req: TrainRequest, env: dist_env.DistEnv, device: torch.device, note: 
             "ingest longer drives (samples need 10 future and 2 past keyframes)"
         )
     check_config_grid(cfg, ds.grid, "the training stores")
+    val_samples = 0
     if val_paths:  # labels and BEV present, and the training grid (the dataset refuses mixed grids)
-        TrajectoryDataset(train_paths + val_paths)
+        val_samples = len(TrajectoryDataset(train_paths + val_paths)) - len(ds)
     meta: dict[str, Any] = {
         "tool": "topotraj",
         "tool_version": TOOL_VERSION,
@@ -241,7 +243,7 @@ def _data(req: TrainRequest, env: dist_env.DistEnv, device: torch.device, note: 
     }
     if device.type == "cuda":
         meta["host"]["gpu"] = torch.cuda.get_device_name(device)
-    return Data(ds, train_paths, val_paths, meta)
+    return Data(ds, train_paths, val_paths, meta, "val_FDE" if val_samples else "loss")
 
 
 @dataclass
@@ -308,7 +310,7 @@ def _setup(
     scheduler = build_scheduler(optimizer, cfg.train, steps)
     amp_dtype = _amp_dtype(cfg, device)
     scaler = torch.amp.GradScaler(device.type, enabled=amp_dtype == torch.float16)
-    book = Book(Best("val_FDE" if data.val_paths else "loss"))
+    book = Book(Best(data.best_metric))
     if state is not None:
         core.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
