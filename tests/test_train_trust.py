@@ -507,3 +507,9 @@ def test_load_model_refuses_damage_as_store_error(stores, tmp_path):
         load_model(tmp_path / "cut.pt")
     assert isinstance(load_model(out).epoch, int)
     assert issubclass(StoreError, TopotrajError)
+
+
+def test_an_out_that_is_a_file_is_one_line(stores, tmp_path):
+    (tmp_path / "f").write_text("not a folder")
+    line = error_line(RUNNER.invoke(app, ["train", "--data", str(stores["train"]), "--out", str(tmp_path / "f"), *cli_sets()]))
+    assert "is a file; pass a folder" in line and (tmp_path / "f").read_text() == "not a folder"

@@ -55,6 +55,8 @@ def prepare_run_folder(out: Path, resume: bool) -> tuple[bool, str | None]:
     only with ``--resume``; a run that never completed a checkpoint (killed in its first epoch) starts
     again, with or without ``--resume``; anything else non-empty is refused."""
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise StoreError(f"--out {out} is a file; pass a folder for the run (it is created when missing)")
     started = (out / "run.json").exists()
     if started and not has_checkpoint(out):
         for name in ("log.csv", "run.json", "config.toml"):
