@@ -9,6 +9,7 @@ detected (:mod:`.verify`); reads that fail become one-line :class:`StoreError` m
 
 from __future__ import annotations
 
+import asyncio
 import fcntl
 import os
 import shutil
@@ -253,6 +254,39 @@ def _unreadable(store: Path, name: str, e: BaseException | str) -> StoreError:
     return StoreError(f"{store}: array {name} cannot be read ({why}); run topotraj inspect --verify {store} and re-ingest")
 
 
+SETTLE_TIMEOUT_S = 10.0
+"""At most this long to let the chunk reads of a failed selection finish (one shard's worth takes milliseconds)."""
+
+
+def settle_pending_io(timeout_s: float = SETTLE_TIMEOUT_S) -> None:
+    """Wait until the tasks on zarr's I/O event loop that were in flight have finished.
+
+    zarr reads a selection's chunks as concurrent tasks on its own event loop thread (at most
+    ``async.concurrency`` at once, behind a semaphore) and gathers them; the first chunk that fails
+    to decode ends the read at once while its sibling tasks are still queued at the semaphore or
+    decoding. When the error then ends the program, zarr's exit hook closes the loop under them and
+    each one prints an "Event loop is closed" traceback as it is collected. Letting them finish
+    here (their results and errors are discarded: the gather already failed) makes a corrupt chunk
+    one line and nothing else. Nothing is cancelled, so another thread's zarr work is never cut short.
+    """
+    from zarr.core import sync as zsync
+
+    loop = zsync.loop[0]
+    if loop is None or loop.is_closed() or not loop.is_running():
+        return
+
+    async def settle() -> None:
+        me = asyncio.current_task()
+        pending = [t for t in asyncio.all_tasks() if t is not me and not t.done()]
+        if pending:
+            await asyncio.wait(pending, timeout=timeout_s)
+
+    try:
+        zsync.sync(settle(), loop=loop)
+    except Exception:  # the loop went away meanwhile: nothing left to wait for
+        pass
+
+
 def _rows(key: Any, n: int) -> range | None:
     """The first-axis rows a selection touches when it is an int or a slice there, else None (all)."""
     first = key[0] if isinstance(key, tuple) and key else key
@@ -295,7 +329,11 @@ class CheckedArray:
         except (IndexError, TypeError):
             raise  # the caller's selection, not the store
         except Exception as e:  # blosc, crc32c, truncated files: the store is corrupt
+            settle_pending_io()
             raise _unreadable(self._store, self._name, e) from None
+        except BaseException:  # Ctrl-C while the chunks were read
+            settle_pending_io()
+            raise
 
 
 class ShardStore:
