@@ -64,8 +64,66 @@ def _transformer(src: str, dst: str) -> Transformer:
     return Transformer.from_crs(CRS.from_user_input(src), CRS.from_user_input(dst), always_xy=True)
 
 
+MAX_SCALE_ERROR = 0.005
+"""Largest accepted deviation of a CRS's point scale factor from 1 where the data lies. Every distance in
+topotraj (map spacing, keyframe spacing, horizons, the BEV's metres) is taken in the CRS's plane units as
+metres on the ground, so a CRS that stretches them changes every label: Web Mercator (EPSG:3857) by
+1/cos(latitude), 1.52 at KITTI's 49° N. 0.5 % is 0.1 m over a 20 m horizon, under one 0.16 m BEV cell;
+UTM stays within 0.1 % inside its zone and within 0.3 % one zone over at mid-latitudes."""
+
+SCALE_SAMPLES = 64
+"""Points of the data at which the scale factor is evaluated (evenly spaced, plus the extreme ones)."""
+
+
+@lru_cache(maxsize=32)
+def _proj(crs: str):
+    from pyproj import Proj
+
+    return Proj(CRS.from_user_input(crs))
+
+
+def check_metric_scale(lat_deg: np.ndarray, lon_deg: np.ndarray, crs: str, what: str = "CRS") -> None:
+    """Refuse ``crs`` (:class:`MapError`, one line starting with ``what``, e.g. "--crs") where its scale
+    factor (pyproj ``Factors``: along the meridian and the parallel) is farther than
+    :data:`MAX_SCALE_ERROR` from 1 at the given points, or where it is not a projected CRS in metres.
+
+    Refusing, rather than measuring lengths on the ellipsoid (pyproj ``Geod``), because a true length
+    would fix only the number printed: the map's vertices, the keyframes and every label would still be
+    spaced in the CRS's stretched units."""
+    c = CRS.from_user_input(crs)
+    unit = c.axis_info[0].unit_name if c.axis_info else ""
+    if not c.is_projected or unit not in ("metre", "meter"):
+        raise MapError(f"{what} {crs} is not a projected CRS in metres; pass the UTM zone of the data, e.g. EPSG:32632")
+    lat, lon = np.ravel(np.asarray(lat_deg, np.float64)), np.ravel(np.asarray(lon_deg, np.float64))
+    ok = np.isfinite(lat) & np.isfinite(lon)
+    lat, lon = lat[ok], lon[ok]
+    if len(lat) == 0:
+        return
+    pick = np.unique(
+        np.r_[
+            np.linspace(0, len(lat) - 1, min(SCALE_SAMPLES, len(lat))).astype(int),
+            [np.argmin(lat), np.argmax(lat), np.argmin(lon), np.argmax(lon)],
+        ]
+    )
+    f = _proj(crs).get_factors(lon[pick], lat[pick], errcheck=False)
+    k = np.stack([np.asarray(f.meridional_scale, np.float64), np.asarray(f.parallel_scale, np.float64)], axis=1)
+    err = np.where(np.isfinite(k), np.abs(k - 1.0), np.inf).max(axis=1)
+    worst = int(np.argmax(err))
+    if err[worst] > MAX_SCALE_ERROR:
+        i = pick[worst]
+        scale = k[worst][np.argmax(np.abs(k[worst] - 1.0))]
+        utm = utm_epsg_for(float(lat[i]), float(lon[i]))
+        raise MapError(
+            f"{what} {crs} scales distances by {scale:.3f} at lat {lat[i]:.4f}, lon {lon[i]:.4f} (more than "
+            f"{100 * MAX_SCALE_ERROR:g} % off true metres), and topotraj measures every distance in its units; "
+            f"pass a CRS true to scale there, e.g. the UTM zone EPSG:{utm}"
+        )
+
+
 def wgs84_to_utm(lat_deg: np.ndarray, lon_deg: np.ndarray, crs: str) -> np.ndarray:
-    """(N,) lat, lon in degrees → (N, 2) easting, northing in metres of ``crs``."""
+    """(N,) lat, lon in degrees → (N, 2) easting, northing in metres of ``crs``; a CRS that is not true
+    to scale at these points is refused (:func:`check_metric_scale`)."""
+    check_metric_scale(lat_deg, lon_deg, crs)
     x, y = _transformer(WGS84, crs).transform(np.asarray(lon_deg, np.float64), np.asarray(lat_deg, np.float64))
     return np.stack([np.asarray(x, np.float64), np.asarray(y, np.float64)], axis=-1)
 

@@ -25,7 +25,7 @@ from pyproj import CRS
 from pyproj.exceptions import CRSError
 
 from ..errors import InputFormatError, MapError, read_bytes
-from ..geo import densify, utm_crs_for, utm_to_wgs84, wgs84_to_utm
+from ..geo import check_metric_scale, densify, utm_crs_for, utm_to_wgs84, wgs84_to_utm
 from ..version import TOOL_VERSION
 from ._common import Clicks
 from .csv_clicks import read_csv_clicks
@@ -184,7 +184,12 @@ def build_map(
         meta.update({"from": list(route_from), "to": list(route_to), "osm_route": clicks.meta})
 
     names = [n for n, _ in parts]
-    crs = resolve_crs(crs) if crs is not None else _common_crs(names, [c.latlon for _, c in parts])
+    if crs is not None:
+        crs = resolve_crs(crs)
+        latlon = np.concatenate([c.latlon for _, c in parts])
+        check_metric_scale(latlon[:, 0], latlon[:, 1], crs, "--crs")
+    else:
+        crs = _common_crs(names, [c.latlon for _, c in parts])
 
     pieces = []
     for name, clicks in parts:
