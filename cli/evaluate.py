@@ -14,6 +14,7 @@ from topotraj.toolkit.eval.evaluate import (
     EvalConfig,
     PerturbMode,
     RecordingResult,
+    check_finite,
     evaluate_store,
     find_eval_stores,
     load_batch,
@@ -187,25 +188,77 @@ def eval_command(
     results = run_eval(stores, predictors, config)
     reports = [build_report(p.name, str(data), results[i], config, p.run, p.label) for i, p in enumerate(predictors)]
     print_reports(reports, metric)
+    written: list[Path] = []
+    try:  # all or nothing: when one output cannot be written, those this run wrote before it are removed
+        write_outputs(
+            written,
+            reports,
+            results,
+            predictors,
+            stores,
+            config,
+            data,
+            metric,
+            report,
+            pictures,
+            samples,
+            select,
+            seed,
+            export_mcap,
+            with_lidar,
+        )
+    except BaseException:
+        for path in written:
+            path.unlink(missing_ok=True)
+        raise
+
+
+def write_outputs(
+    written: list[Path],
+    reports: list[dict],
+    results: list[list[RecordingResult]],
+    predictors: list[NamedPredictor],
+    stores: list[ShardStore],
+    config: EvalConfig,
+    data: Path,
+    metric: str,
+    report: Path | None,
+    pictures: Path | None,
+    samples: int,
+    select: str,
+    seed: int,
+    export_mcap: Path | None,
+    with_lidar: bool,
+) -> None:
+    """The report (JSON, per-sample CSV, offset plot), pictures and MCAP exports eval was asked for;
+    each path is added to ``written`` once it is complete."""
     if report:
         doc = reports[0] if len(reports) == 1 else build_comparison(reports)
-        write_report(doc, report)
+        written.append(write_report(doc, report))
         flat = [r for per in results for r in per]
         labels = [p.label for p, per in zip(predictors, results) for _ in per] if len(predictors) > 1 else None
         csv_path = write_rows_csv(flat, report.with_suffix(".csv"), labels)
+        written.append(csv_path)
         console.print(f"report: {report}  per-sample: {csv_path}")
         if len(config.levels_m) > 1:
-            png = offset_plot(reports, report.with_name(report.stem + "-offsets.png"), f"{data} — metric {metric}")
+            png = offset_plot(reports, report.with_name(report.stem + "-offsets.png"), f"{data} — metric {metric}", "--report")
+            written.append(png)
             console.print(f"offset plot: {png}")
     if pictures:
-        drawn = write_pictures(
-            pictures,
-            stores,
-            [PicturedModel(p.label, results[i], p.learned.overlays if p.learned else None) for i, p in enumerate(predictors)],
-            samples,
-            cast(Selection, select),  # checked against SELECTIONS above
-            seed,
-        )
+        before = set(pictures.glob("*.png")) if pictures.is_dir() else set()
+        try:
+            drawn = write_pictures(
+                pictures,
+                stores,
+                [PicturedModel(p.label, results[i], p.learned.overlays if p.learned else None) for i, p in enumerate(predictors)],
+                samples,
+                cast(Selection, select),  # checked against SELECTIONS above
+                seed,
+            )
+        except BaseException:
+            written.extend(p for p in pictures.glob("*.png") if p not in before)  # the pictures drawn before the failure
+            raise
+        written.extend(drawn)
         console.print(
             f"pictures: {len(drawn) - 1} samples ({select} by {predictors[0].label} FDE) and overview.png in {pictures}"
         )
@@ -214,6 +267,7 @@ def eval_command(
 
         names = short_names(predictors)
         for path in export_results(export_mcap, stores, [(names[i], results[i]) for i in range(len(predictors))], with_lidar):
+            written.append(path)
             console.print(f"MCAP for Foxglove: {path}")
 
 
@@ -246,6 +300,8 @@ def _counted(p: NamedPredictor, bars, task):
 
     def predict(batch):
         out = p.predict(batch)
+        if p.learned is None:  # trained models check their own output, naming the checkpoint
+            check_finite(out, batch, f"predictor {p.label}", "its inputs (past, route) in this store are incomplete")
         base[0] += len(batch)
         bars.update(task, completed=base[0])
         return out

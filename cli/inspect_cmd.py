@@ -211,7 +211,7 @@ def write_preview(store_path: Path, out: Path, count: int) -> Path:
                 title=f"{store.name} #{i}",
             )
         )
-    return write_png(out, mosaic(panels, columns=min(3, len(panels))))
+    return write_png(out, mosaic(panels, columns=min(3, len(panels))), "--preview")
 
 
 @user_errors

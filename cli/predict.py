@@ -9,9 +9,10 @@ import typer
 
 from topotraj.models.nonlearned import NONLEARNED
 from topotraj.toolkit.errors import StoreError
+from topotraj.toolkit.files import remove_made
 from topotraj.toolkit.ingest import IngestOptions, ingest_recording
 from topotraj.toolkit.maps.io import load_map
-from topotraj.toolkit.predict import FORMATS, header, open_sink, predict_store
+from topotraj.toolkit.predict import FORMATS, Sink, header, open_sink, predict_store
 from topotraj.toolkit.shards.layout import STORE_SUFFIX
 from topotraj.toolkit.shards.store import ShardStore
 from topotraj.toolkit.sources import SourceOptions
@@ -72,20 +73,21 @@ def predict_command(
         )
     if predictor.learned is not None:
         predictor.learned.check_store(store)
-    exporter = None
-    if export_mcap is not None:
-        from topotraj.toolkit.export.recording import StoreExporter
-
-        exporter = StoreExporter(export_mcap, store, with_lidar)
     meta = header(store, topomap, predictor.label, predictor.run)
-    sink = open_sink(out, meta)
     total = meta["keyframes"] - meta["keyframes_without_scan"]
-    try:
+    exporter = None
+    try:  # all or nothing: a failure anywhere (a full disk, a corrupt chunk, Ctrl-C) leaves neither file
+        if export_mcap is not None:
+            from topotraj.toolkit.export.recording import ExportSink, StoreExporter
+
+            exporter = StoreExporter(export_mcap, store, with_lidar)
+        # the MCAP first: sinks close in order, and a failure aborts them all, a closed MCAP included
+        sinks: list[Sink] = [ExportSink(exporter, predictor.name)] if exporter is not None else []
+        sinks.append(open_sink(out, meta))
         with make_progress() as bars:
             task = bars.add_task(f"predict {predictor.label}", total=total)
-            on_chunk = (lambda b, p: exporter.write(b, {predictor.name: p})) if exporter else None
             n = predict_store(
-                store, topomap, predictor.predict, [sink], batch_size, on_chunk, lambda done, _: bars.update(task, completed=done)
+                store, topomap, predictor.predict, sinks, batch_size, None, lambda done, _: bars.update(task, completed=done)
             )
     except BaseException:
         if exporter is not None:
@@ -97,7 +99,6 @@ def predict_command(
         + (f"; {skipped} keyframes without a LiDAR scan skipped" if skipped else "")
     )
     if exporter is not None:
-        exporter.close()
         console.print(f"MCAP for Foxglove: {export_mcap}")
 
 
@@ -112,8 +113,13 @@ def _ingest(source: Path, work: Path, predictor: NamedPredictor, source_options:
     options = IngestOptions(source_options=source_options)
     if predictor.learned is not None:
         options = IngestOptions(grid=predictor.learned.grid, labels=predictor.learned.params, source_options=source_options)
-    with stage_bars(source.name) as progress:
-        res = ingest_recording(source, work, None, options, progress)
+    made = [d for d in (work, *work.parents) if not d.exists()]
+    try:
+        with stage_bars(source.name) as progress:
+            res = ingest_recording(source, work, None, options, progress)
+    except BaseException:
+        remove_made(made[::-1])  # the work folders this run made, where nothing (no resumable partial) is in them
+        raise
     if not ShardStore(res.store).has_bev and predictor.learned is not None:
         raise StoreError(
             f"{source} has no LiDAR scans; a trained model needs them (pass --lidar-topic if they are on an unusual topic)"

@@ -35,6 +35,7 @@ from torch.utils.data import Dataset, Sampler
 
 from topotraj.toolkit.errors import ConfigError, StoreError
 from topotraj.toolkit.grid import BevGrid
+from topotraj.toolkit.labels.meaning import check_same_meaning, sample_meaning
 from topotraj.toolkit.labels.rasters import heatmaps, route_mask, trajectory_mask
 from topotraj.toolkit.labels.route import shift_route_x
 from topotraj.toolkit.labels.samples import LabelParams
@@ -104,7 +105,7 @@ class TrajectoryDataset(Dataset):
         self.cache_blocks = cache_blocks
         self._small_cache: dict[int, dict[str, np.ndarray]] = {}
         self._bev_cache: dict[tuple[int, int], np.ndarray] = {}
-        counts, grids, params = [], [], []
+        counts, grids, params, meanings = [], [], [], []
         for h in self.handles:
             st = h.get()
             if not st.attrs.get("labelled") or not st.has_bev:
@@ -115,8 +116,12 @@ class TrajectoryDataset(Dataset):
             counts.append(len(st))
             grids.append(BevGrid.from_dict(st.attrs["grid"]))
             params.append(LabelParams.from_dict(st.attrs["label_params"]))
-        if any(g != grids[0] for g in grids):
-            raise StoreError("the stores use different BEV grids; ingest them with the same grid")
+            meanings.append((str(st.path), sample_meaning(st.attrs["label_params"], st.attrs["grid"])))
+        check_same_meaning(
+            meanings,
+            "the stores hold samples made differently",
+            "train (and validate) on stores ingested and labelled with the same parameters and grid",
+        )
         self.grid, self.params = grids[0], params[0]
         if augment.flip_p > 0 and self.grid.x_min_m != -self.grid.x_max_m:
             raise ConfigError(

@@ -20,13 +20,14 @@ from torch import nn
 from topotraj.models.config import Config, config_from_dict
 from topotraj.models.data import input_batch, to_model_input
 from topotraj.models.nonlearned import NONLEARNED, predict
-from topotraj.models.training.checkpoint import check_grid, load_checkpoint, resolve_checkpoint
+from topotraj.models.training.checkpoint import load_checkpoint, resolve_checkpoint
 from topotraj.models.zoo import ZooModel, build_model
 from topotraj.toolkit.errors import StoreError, reason
-from topotraj.toolkit.eval.evaluate import EvalBatch
+from topotraj.toolkit.eval.evaluate import EvalBatch, check_finite
 from topotraj.toolkit.eval.prediction import Prediction
 from topotraj.toolkit.files import sha256_file
 from topotraj.toolkit.grid import BevGrid
+from topotraj.toolkit.labels.meaning import check_same_meaning, sample_meaning
 from topotraj.toolkit.labels.samples import LabelParams
 from topotraj.toolkit.shards.store import ShardStore
 
@@ -91,6 +92,8 @@ class LearnedPredictor:
         if channels_last:
             self.model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # torch's overloads omit this documented form
         self.batch_size, self.past_channel, self.amp_dtype, self.progress = batch_size, past_channel, amp_dtype, progress
+        self.source = "in memory"
+        """What the model is, for messages (the checkpoint it was loaded from)."""
 
     @classmethod
     def from_loaded(
@@ -102,7 +105,7 @@ class LearnedPredictor:
     ) -> LearnedPredictor:
         mode = loaded.cfg.train.channels_last
         channels_last = mode == "on" or (mode == "auto" and torch.device(device).type == "cuda")
-        return cls(
+        predictor = cls(
             loaded.model,
             loaded.grid,
             loaded.params,
@@ -112,14 +115,23 @@ class LearnedPredictor:
             progress=progress,
             channels_last=channels_last,
         )
+        predictor.source = str(loaded.checkpoint)
+        return predictor
 
     def check_store(self, store: ShardStore) -> None:
-        check_grid(self.grid.to_dict(), BevGrid.from_dict(store.attrs["grid"]), str(store.path))
+        """Refuse a store whose samples mean something else than the model's training samples (keyframe
+        spacing, waypoints, grid, … :mod:`topotraj.toolkit.labels.meaning`), or that has no BEV."""
+        check_same_meaning(
+            [
+                ("model", sample_meaning(self.params.to_dict(), self.grid.to_dict())),
+                ("store", sample_meaning(store.attrs["label_params"], store.attrs["grid"])),
+            ],
+            f"{store.path} holds samples made differently from the model's training samples",
+            "ingest the recording with the model's parameters and grid (topotraj predict on the recording does), "
+            "or use a model trained on stores like this one",
+        )
         if not store.has_bev:
             raise StoreError(f"{store.path} has no LiDAR BEV; learned models need stores ingested from a LiDAR recording")
-        n = LabelParams.from_dict(store.attrs["label_params"]).num_future
-        if n != self.params.num_future:
-            raise StoreError(f"{store.path} labels {n} future waypoints, the model predicts {self.params.num_future}")
 
     @torch.no_grad()
     def _forward(self, inputs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
@@ -156,7 +168,12 @@ class LearnedPredictor:
             probs.append(p)
             if self.progress:
                 self.progress(rows.stop, n)
-        return Prediction(np.concatenate(modes), np.concatenate(probs))
+        return check_finite(
+            Prediction(np.concatenate(modes), np.concatenate(probs)),
+            batch,
+            f"the model {self.source}",
+            "its weights have diverged or are damaged; retrain it, or pass an earlier checkpoint",
+        )
 
     @torch.no_grad()
     def overlays(self, batch: EvalBatch) -> dict[str, np.ndarray]:

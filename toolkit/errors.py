@@ -6,6 +6,8 @@ do. The CLI prints ``str(error)`` on one line and exits non-zero; it never shows
 
 from __future__ import annotations
 
+import errno
+
 
 class TopotrajError(Exception):
     """Base class: a problem with the user's input or set-up, with an actionable message."""
@@ -29,6 +31,34 @@ class StoreError(TopotrajError):
 
 class ConfigError(TopotrajError):
     """A configuration value is inconsistent (e.g. a grid whose extent is not a multiple of its cell)."""
+
+
+class ModelError(TopotrajError):
+    """A predictor's output is unusable (non-finite waypoints or probabilities)."""
+
+
+class OutputError(TopotrajError):
+    """An output could not be written: the disk is full, the file system read-only, the folder not writable."""
+
+
+_OUTPUT_WHY = {
+    errno.ENOSPC: ("no space is left on the device", "free space there or write elsewhere"),
+    errno.EDQUOT: ("the disk quota is used up", "free space there or write elsewhere"),
+    errno.EFBIG: ("the file grew beyond what the file system allows", "write elsewhere"),
+    errno.EROFS: ("the file system is read-only", "write to a writable folder"),
+    errno.EACCES: ("permission is denied", "write to a folder you may write to"),
+    errno.EPERM: ("the operation is not permitted", "write to a folder you may write to"),
+}
+
+
+def output_error(path, err: OSError, option: str = "") -> OutputError:
+    """One line for ``err`` raised while writing ``path``: what happened, in words, and what to do
+    (``option``: the flag that chose ``path``, named in the advice, e.g. "-o")."""
+    num = err.errno or 0
+    why, todo = _OUTPUT_WHY.get(num, (reason(err, 160), "check the folder and write elsewhere"))
+    code = f", {errno.errorcode[num]}" if num in errno.errorcode else ""
+    flag = f" (pass another {option})" if option else ""
+    return OutputError(f"cannot write {path}: {why}{code}; {todo}{flag}")
 
 
 def reason(err: BaseException, limit: int = 240) -> str:

@@ -22,6 +22,7 @@ import zarr
 
 from .bev import quantize, rasterize
 from .errors import SourceError, StoreError, TopotrajError
+from .files import writing
 from .grid import PAPER_GRID, BevGrid
 from .labels.keyframes import select_keyframes
 from .labels.labelling import keyframe_arrays, label_track, write_labels
@@ -43,7 +44,7 @@ from .shards.store import (
     store_path,
     write_arrays,
 )
-from .sources import SourceOptions, open_recording
+from .sources import Recording, SourceOptions, open_recording
 from .sources.sync import DEFAULT_MAX_GAP_NS, scan_aligned
 from .track import NONFINITE_NOTE, PoseTrack
 from .version import TOOL_VERSION
@@ -279,6 +280,13 @@ def ingest_recording(
     rec = open_recording(source_path, options.source_options)
     name = name or rec.info.name
     final = store_path(out_dir, name)
+    with writing(final, only_write_errors=True):  # a full disk or read-only -o: one line naming the store
+        return _ingest_into(final, source_path, rec, topomap, options, progress)
+
+
+def _ingest_into(
+    final: Path, source_path: Path, rec: Recording, topomap: TopoMap | None, options: IngestOptions, progress: Progress | None
+) -> IngestResult:
     with store_lock(final):  # two ingests into one -o: the second stops at once
         recover_store(final)
         if is_complete(final) and not options.overwrite:

@@ -11,10 +11,10 @@ JSON file as the chunks arrive.
 from __future__ import annotations
 
 import csv
-import json
 import shutil
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable, Iterator, Protocol, cast
+from typing import IO, Callable, Iterator, Protocol, cast
 
 import numpy as np
 import zarr
@@ -22,12 +22,13 @@ import zarr
 from .errors import StoreError
 from .eval.evaluate import EvalBatch, Predictor
 from .eval.prediction import Prediction
+from .files import discard, dumps_json, json_safe, make_parents, remove_made, writing
 from .labels.labelling import check_map_near, map_in_crs
 from .labels.route import track_along_route
 from .labels.samples import LabelParams, keyframe_context
 from .maps.io import map_attrs
 from .maps.topomap import TopoMap
-from .shards.store import ShardStore
+from .shards.store import ShardStore, settle_pending_io
 from .version import TOOL_VERSION
 
 PREDICTIONS_KIND = "topotraj-predictions"
@@ -62,6 +63,8 @@ def keyframe_batches(store: ShardStore, topomap: TopoMap, chunk: int = 256) -> I
 
 
 class Sink(Protocol):
+    path: Path
+
     def write(self, batch: EvalBatch, pred: Prediction) -> None: ...
     def close(self) -> None: ...
     def abort(self) -> None: ...
@@ -101,10 +104,17 @@ class ZarrSink:
     def __init__(self, path: Path, meta: dict):
         self.path, self.meta, self.count = path, meta, int(meta["keyframes"])
         self.tmp = path.with_name(path.name + ".partial")
-        self.group = zarr.open_group(str(self.tmp), mode="w", zarr_format=3)
-        self.group.attrs.update({**meta, "complete": False})
+        self.made: list[Path] = []
+        with _guard(self):
+            self.made = make_parents(path)
+            self.group = zarr.open_group(str(self.tmp), mode="w", zarr_format=3)
+            self.group.attrs.update(json_safe({**meta, "complete": False}))
 
     def write(self, batch: EvalBatch, pred: Prediction) -> None:
+        with _guard(self):
+            self._write(batch, pred)
+
+    def _write(self, batch: EvalBatch, pred: Prediction) -> None:
         kf, t_ns, pose = _rows(batch)
         if "modes" not in self.group:
             _, m, t, _ = pred.modes.shape
@@ -130,13 +140,16 @@ class ZarrSink:
             arr[a:b] = block
 
     def close(self) -> None:
-        self.group.attrs["complete"] = True
-        if self.path.exists():
-            shutil.rmtree(self.path)
-        self.tmp.rename(self.path)
+        with _guard(self):
+            self.group.attrs["complete"] = True
+            if self.path.exists():
+                shutil.rmtree(self.path)
+            self.tmp.rename(self.path)
 
     def abort(self) -> None:
-        shutil.rmtree(self.tmp, ignore_errors=True)
+        settle_pending_io()  # chunk writes still in flight would recreate files under the removed folder
+        discard(self.tmp)
+        remove_made(self.made)
 
 
 class CsvSink:
@@ -144,11 +157,19 @@ class CsvSink:
 
     def __init__(self, path: Path, meta: dict):
         self.path, self.tmp = path, path.with_name(f".{path.name}.partial")
-        self.file = open(self.tmp, "w", newline="")
+        self.file: IO[str] | None = None
+        self.made: list[Path] = []
+        with _guard(self):
+            self.made = make_parents(path)
+            self.file = open(self.tmp, "w", newline="")
         self.out = csv.writer(self.file)
         self.wrote_header = False
 
     def write(self, batch: EvalBatch, pred: Prediction) -> None:
+        with _guard(self):
+            self._write(batch, pred)
+
+    def _write(self, batch: EvalBatch, pred: Prediction) -> None:
         kf, t_ns, pose = _rows(batch)
         t = pred.modes.shape[2]
         if not self.wrote_header:
@@ -172,12 +193,15 @@ class CsvSink:
                 )
 
     def close(self) -> None:
-        self.file.close()
-        self.tmp.replace(self.path)
+        with _guard(self):
+            assert self.file is not None
+            self.file.close()
+            self.tmp.replace(self.path)
 
     def abort(self) -> None:
-        self.file.close()
-        self.tmp.unlink(missing_ok=True)
+        _close_quietly(self.file)
+        discard(self.tmp)
+        remove_made(self.made)
 
 
 class JsonSink:
@@ -185,32 +209,64 @@ class JsonSink:
 
     def __init__(self, path: Path, meta: dict):
         self.path, self.tmp = path, path.with_name(f".{path.name}.partial")
-        self.file = open(self.tmp, "w")
-        head = json.dumps(meta, indent=1)
-        self.file.write(head[:-1].rstrip() + ',\n "predictions": [\n')
+        self.file: IO[str] | None = None
+        self.made: list[Path] = []
+        with _guard(self):
+            self.made = make_parents(path)
+            self.file = open(self.tmp, "w")
+            head = dumps_json(meta, indent=1)
+            self.file.write(head[:-1].rstrip() + ',\n "predictions": [\n')
         self.first = True
 
     def write(self, batch: EvalBatch, pred: Prediction) -> None:
         kf, t_ns, pose = _rows(batch)
-        for i in range(len(kf)):
-            item = {
-                "keyframe": int(kf[i]),
-                "t_ns": int(t_ns[i]),
-                "pose": [round(float(v), 6) for v in pose[i]],
-                "modes": np.round(pred.modes[i], 3).tolist(),
-                "probs": np.round(pred.probs[i], 6).tolist(),
-            }
-            self.file.write(("" if self.first else ",\n") + "  " + json.dumps(item))
-            self.first = False
+        with _guard(self):
+            assert self.file is not None
+            for i in range(len(kf)):
+                item = {
+                    "keyframe": int(kf[i]),
+                    "t_ns": int(t_ns[i]),
+                    "pose": [round(float(v), 6) for v in pose[i]],
+                    "modes": np.round(pred.modes[i], 3).tolist(),
+                    "probs": np.round(pred.probs[i], 6).tolist(),
+                }
+                # strict JSON: a mode a predictor could not give (const-vel without a past) is null, not NaN
+                self.file.write(("" if self.first else ",\n") + "  " + dumps_json(item))
+                self.first = False
 
     def close(self) -> None:
-        self.file.write("\n ]\n}\n")
-        self.file.close()
-        self.tmp.replace(self.path)
+        with _guard(self):
+            assert self.file is not None
+            self.file.write("\n ]\n}\n")
+            self.file.close()
+            self.tmp.replace(self.path)
 
     def abort(self) -> None:
-        self.file.close()
-        self.tmp.unlink(missing_ok=True)
+        _close_quietly(self.file)
+        discard(self.tmp)
+        remove_made(self.made)
+
+
+@contextmanager
+def _guard(sink: Sink) -> Iterator[None]:
+    """A sink's file work: an ``OSError`` (full disk, read-only folder) becomes one :class:`OutputError`
+    naming the predictions file, and any failure drops the unfinished file (:meth:`Sink.abort`)."""
+    try:
+        with writing(sink.path, "-o"):
+            yield
+    except BaseException:
+        sink.abort()
+        raise
+
+
+def _close_quietly(file: IO[str] | None) -> None:
+    """Close a file whose write already failed: flushing its buffer fails the same way again."""
+    if file is None:
+        return
+    try:
+        file.close()
+    except OSError:
+        pass
 
 
 def open_sink(path: Path, meta: dict) -> Sink:
@@ -218,7 +274,6 @@ def open_sink(path: Path, meta: dict) -> Sink:
     sinks: dict[str, Callable[[Path, dict], Sink]] = {".zarr": ZarrSink, ".csv": CsvSink, ".json": JsonSink}
     if path.suffix not in sinks:
         raise StoreError(f"-o {path}: predictions are written as {', '.join(FORMATS)}; pick one of these suffixes")
-    path.parent.mkdir(parents=True, exist_ok=True)
     return sinks[path.suffix](path, meta)
 
 
@@ -247,10 +302,10 @@ def predict_store(
             done += len(batch)
             if progress is not None:
                 progress(done, total)
+        for sink in sinks:
+            sink.close()
     except BaseException:
         for sink in sinks:
             sink.abort()
         raise
-    for sink in sinks:
-        sink.close()
     return done

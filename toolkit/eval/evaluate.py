@@ -13,7 +13,7 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from ..errors import StoreError
+from ..errors import ModelError, StoreError
 from ..labels.rasters import join_past_future
 from ..labels.route import shift_route_perpendicular, shift_route_x
 from ..shards.store import ShardStore, find_stores
@@ -69,6 +69,24 @@ class EvalBatch:
 
 
 Predictor = Callable[[EvalBatch], Prediction]
+
+
+def check_finite(pred: Prediction, batch: EvalBatch, who: str, todo: str) -> Prediction:
+    """``pred`` when every mode and probability is finite; else a one-line :class:`ModelError` naming
+    ``who`` (the predictor), how many rows failed and the first one (keyframe and store), and ``todo``.
+    Metrics of a NaN prediction are NaN, which no table or report may show as a result."""
+    finite = np.isfinite(pred.modes).all(axis=(1, 2, 3)) & np.isfinite(pred.probs).all(axis=1)
+    if finite.all():
+        return pred
+    i = int(np.argmin(finite))
+    row = f"keyframe {int(batch.keyframe[i])}" if batch.keyframe is not None else f"row {i}"
+    if batch.index is not None:
+        row = f"sample {int(batch.index[i])} ({row})"
+    where = f" of {batch.store.path}" if batch.store is not None else ""
+    raise ModelError(
+        f"{who} predicted non-finite waypoints or probabilities for {int((~finite).sum())} of {len(finite)} inputs "
+        f"(first: {row}{where}); {todo}"
+    )
 
 
 @dataclass(frozen=True)

@@ -71,9 +71,9 @@ def write_pictures(
         panels = [_panel(store, grid, m, si, row) for m in models]
         overview.append(panels[0])
         name = f"{rank:02d}-{store.name}-s{row}.png"
-        paths.append(write_png(out_dir / name, mosaic(panels, columns=len(panels))))
+        paths.append(write_png(out_dir / name, mosaic(panels, columns=len(panels)), "--pictures"))
     if overview:
-        paths.append(write_png(out_dir / "overview.png", mosaic(overview, columns=min(4, len(overview)))))
+        paths.append(write_png(out_dir / "overview.png", mosaic(overview, columns=min(4, len(overview))), "--pictures"))
     return paths
 
 

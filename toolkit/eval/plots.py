@@ -5,26 +5,28 @@ matplotlib (Agg, no display) draws it from evaluation reports (``schemas/eval-re
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
+
+from ..files import atomic_write_bytes
 
 PLOTTED = (("FDE", "FDE (m)"), ("minADE_1", "minADE₁ (m)"), ("HitRate_1", "HitRate₁"))
 
 
-def offset_plot(reports: list[dict], path: Path | str, title: str = "") -> Path:
+def offset_plot(reports: list[dict], path: Path | str, title: str = "", option: str = "") -> Path:
     """Write a PNG with one panel per metric of :data:`PLOTTED`: the mean over repeats at each route
     offset, with ± one standard deviation across repeats as error bars, a line per report's model.
 
     Args:
         reports: evaluation reports; each needs a ``perturbation`` list of levels.
-        path: the PNG to write (its folder is created).
+        path: the PNG to write (its folder is created), atomically; a failed write is one
+            :class:`OutputError` (naming ``option``, the flag that chose it) and leaves nothing.
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(1, len(PLOTTED), figsize=(4.2 * len(PLOTTED), 3.6), constrained_layout=True)
     for rep in reports:
         levels = sorted(rep["perturbation"], key=lambda lv: lv["offset_m"])
@@ -42,6 +44,7 @@ def offset_plot(reports: list[dict], path: Path | str, title: str = "") -> Path:
     axes[0].legend(fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.savefig(path, dpi=110)
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=110)
     plt.close(fig)
-    return path
+    return atomic_write_bytes(path, png.getvalue(), option)

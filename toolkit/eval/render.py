@@ -7,6 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..files import atomic_write_bytes
 from ..grid import BevGrid
 from ..labels.rasters import join_past_future
 
@@ -151,9 +152,10 @@ def mosaic(panels: list[np.ndarray], columns: int = 3, gap: int = 4) -> np.ndarr
     return out
 
 
-def write_png(path: Path | str, img: np.ndarray) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), img):
-        raise OSError(f"could not write {path}")
-    return path
+def write_png(path: Path | str, img: np.ndarray, option: str = "") -> Path:
+    """``img`` (H, W, 3) BGR uint8 as a PNG, written atomically (encoded in memory first: OpenCV's own
+    writer reports a full disk only as False and leaves half a file). Errors: :class:`OutputError`."""
+    ok, png = cv2.imencode(".png", img)
+    if not ok:
+        raise ValueError(f"OpenCV could not encode a {img.shape} {img.dtype} image as PNG")
+    return atomic_write_bytes(path, png.tobytes(), option)

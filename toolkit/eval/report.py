@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import csv
 import datetime as _dt
-import json
 from pathlib import Path
 
-from ..files import atomic_write_text
+from ..files import atomic_write_text, discard, dumps_json, temporary_name, writing
 from ..version import TOOL_VERSION
 from .evaluate import EvalConfig, RecordingResult, mean_std, pooled
 
@@ -84,10 +83,9 @@ def build_comparison(reports: list[dict]) -> dict:
 
 
 def write_report(report: dict, path: Path | str) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path, json.dumps(report, indent=2) + "\n")
-    return path
+    """The report as strict JSON (a non-finite number would be ``null``, never a ``NaN`` token), written
+    atomically; a full disk or read-only folder is one :class:`OutputError` and leaves nothing."""
+    return atomic_write_text(path, dumps_json(report, indent=2) + "\n", "--report")
 
 
 def write_rows_csv(results: list[RecordingResult], path: Path | str, models: list[str] | None = None) -> Path:
@@ -101,10 +99,15 @@ def write_rows_csv(results: list[RecordingResult], path: Path | str, models: lis
     keys: list[str] = []
     for row in rows:
         keys.extend(k for k in row if k not in keys)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
-    tmp.replace(path)
+    tmp = temporary_name(path)
+    try:
+        with writing(path, "--report"):
+            with open(tmp, "w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=keys)
+                w.writeheader()
+                w.writerows(rows)
+            tmp.replace(path)
+    except BaseException:
+        discard(tmp)
+        raise
     return path

@@ -27,6 +27,7 @@ import numpy as np
 from mcap.exceptions import UnsupportedCompressionError
 from mcap.writer import CompressionType, Writer
 
+from ..files import discard, make_parents, remove_made, writing
 from ..version import TOOL_VERSION
 
 MAP_FRAME = "map"
@@ -352,6 +353,7 @@ class FoxgloveExport:
         origin: np.ndarray | None = None,
         metadata: dict[str, str] | None = None,
         image: str = "png",
+        option: str = "",
     ) -> None:
         if image not in IMAGE_FORMATS:
             raise ValueError(f"image format {image!r} is not one of {sorted(IMAGE_FORMATS)}")
@@ -366,12 +368,20 @@ class FoxgloveExport:
         clash = sorted(set(self._metadata) & set(_RESERVED_METADATA))
         if clash:
             raise ValueError(f"metadata keys {clash} are written by the exporter itself; rename them")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._option = option
         self._tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
-        self._stream = open(self._tmp, "wb")
+        self._made: list[Path] = []
         try:
-            self._writer, self.compression = _open_writer(self._stream)
-            self._writer.start(profile="", library=f"topotraj {TOOL_VERSION}")
+            with writing(self.path, option):
+                self._made = make_parents(self.path)
+                self._stream = open(self._tmp, "wb")
+        except BaseException:
+            remove_made(self._made)
+            raise
+        try:
+            with writing(self.path, option):
+                self._writer, self.compression = _open_writer(self._stream)
+                self._writer.start(profile="", library=f"topotraj {TOOL_VERSION}")
         except BaseException:
             self._discard()
             raise
@@ -423,6 +433,10 @@ class FoxgloveExport:
         """
         if self._closed:
             raise ValueError(f"the export to {self.path} is closed")
+        with writing(self.path, self._option):
+            self._write(frame)
+
+    def _write(self, frame: ExportFrame) -> None:
         t_ns = int(frame.t_ns)
         stamp(t_ns)  # rejects negative times before anything is written
         pose = np.asarray(frame.pose, dtype=np.float64).reshape(-1)
@@ -466,17 +480,22 @@ class FoxgloveExport:
         self._closed = True
         try:
             self._stream.close()
+        except OSError:  # the buffer's flush fails again the way the write did
+            pass
         finally:
-            self._tmp.unlink(missing_ok=True)
+            discard(self._tmp)
+            remove_made(self._made)
 
     def close(self) -> dict[str, int]:
-        """Finish the file and move it to ``path``; messages written per topic. Safe to call twice."""
+        """Finish the file and move it to ``path``; messages written per topic. Safe to call twice.
+        A failed write (full disk, read-only folder) is one :class:`OutputError` and leaves nothing."""
         if not self._closed:
             try:
-                self._writer.add_metadata(METADATA_NAME, self._record())
-                self._writer.finish()
-                self._stream.close()
-                os.replace(self._tmp, self.path)
+                with writing(self.path, self._option):
+                    self._writer.add_metadata(METADATA_NAME, self._record())
+                    self._writer.finish()
+                    self._stream.close()
+                    os.replace(self._tmp, self.path)
             except BaseException:
                 self._discard()
                 raise

@@ -34,7 +34,7 @@ class StoreExporter:
             "recording": str(store.attrs.get("source", {}).get("path", "")),
             "crs": str(store.attrs.get("crs", "")),
         }
-        self.writer = FoxgloveExport(path, metadata=meta)
+        self.writer = FoxgloveExport(path, metadata=meta, option="--export-mcap")
 
     def write(self, batch: EvalBatch, predictions: dict[str, Prediction]) -> None:
         """One frame per row of ``batch``; ``predictions`` maps each predictor's name to its output."""
@@ -78,6 +78,29 @@ class StoreExporter:
         self.writer.abort()
 
 
+class ExportSink:
+    """A :class:`StoreExporter` as one of predict's sinks (``toolkit.predict.Sink``): ``model``'s
+    predictions per chunk; ``abort`` drops the MCAP even once it is closed, so a predict that fails
+    after the export finished (the predictions file could not be closed) leaves neither file."""
+
+    def __init__(self, exporter: StoreExporter, model: str):
+        self.exporter, self.model = exporter, model
+        self.path = exporter.writer.path
+        self._closed = False
+
+    def write(self, batch: EvalBatch, pred: Prediction) -> None:
+        self.exporter.write(batch, {self.model: pred})
+
+    def close(self) -> None:
+        self.exporter.close()
+        self._closed = True
+
+    def abort(self) -> None:
+        self.exporter.abort()
+        if self._closed:
+            self.path.unlink(missing_ok=True)
+
+
 def lidar_source(store: ShardStore) -> Path:
     """The recording ``store`` was ingested from, which ``--with-lidar`` re-reads; refused in one
     line when the store has no scans or the recording is not there."""
@@ -111,22 +134,29 @@ def export_results(
     with_lidar: bool = False,
     chunk: int = 64,
 ) -> list[Path]:
-    """Eval's export: the first offset's predictions of every predictor, a frame per sample."""
-    out = []
-    for si, (store, target) in enumerate(zip(stores, mcap_paths(path, stores))):
-        firsts = [(name, first) for name, results in models if (first := results[si].first) is not None]
-        if not firsts:
-            continue
-        batch = firsts[0][1][0]
-        exporter = StoreExporter(target, store, with_lidar)
-        try:
-            for a in range(0, len(batch), chunk):
-                rows = np.arange(a, min(a + chunk, len(batch)))
-                preds = {name: Prediction(f[1].modes[rows], f[1].probs[rows]) for name, f in firsts}
-                exporter.write(batch.take(rows), preds)
-        except BaseException:
-            exporter.abort()
-            raise
-        exporter.close()
-        out.append(target)
+    """Eval's export: the first offset's predictions of every predictor, a frame per sample; one MCAP
+    per store (:func:`mcap_paths`). All or nothing: when one cannot be written, those finished before it
+    are removed too."""
+    out: list[Path] = []
+    try:
+        for si, (store, target) in enumerate(zip(stores, mcap_paths(path, stores))):
+            firsts = [(name, first) for name, results in models if (first := results[si].first) is not None]
+            if not firsts:
+                continue
+            batch = firsts[0][1][0]
+            exporter = StoreExporter(target, store, with_lidar)
+            try:
+                for a in range(0, len(batch), chunk):
+                    rows = np.arange(a, min(a + chunk, len(batch)))
+                    preds = {name: Prediction(f[1].modes[rows], f[1].probs[rows]) for name, f in firsts}
+                    exporter.write(batch.take(rows), preds)
+                exporter.close()
+            except BaseException:
+                exporter.abort()
+                raise
+            out.append(target)
+    except BaseException:
+        for done in out:
+            done.unlink(missing_ok=True)
+        raise
     return out

@@ -19,8 +19,8 @@ import numpy as np
 from pyproj import CRS
 from pyproj.exceptions import CRSError
 
-from ..errors import InputFormatError, MapError
-from ..files import sha256_file
+from ..errors import InputFormatError, MapError, output_error
+from ..files import discard, make_parents, remove_made, sha256_file
 from ..geo import wgs84_to_utm
 from ..version import TOOL_VERSION
 from ._common import parse_json
@@ -77,8 +77,9 @@ def write_map(topomap: TopoMap, path: str | Path) -> Path:
     path = Path(path)
     text = _dumps(map_to_geojson(topomap))
     tmp = None
+    made: list[Path] = []
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        made = make_parents(path)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
@@ -88,12 +89,13 @@ def write_map(topomap: TopoMap, path: str | Path) -> Path:
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a map is an ordinary file
         os.replace(tmp, path)
-        tmp = None
-    except OSError as e:
-        raise MapError(f"cannot write the map to {path} ({e.strerror}); check that the folder is writable") from None
-    finally:
-        if tmp is not None and os.path.exists(tmp):
-            os.unlink(tmp)
+    except BaseException as e:
+        if tmp is not None:
+            discard(tmp)
+        remove_made(made)
+        if isinstance(e, OSError):
+            raise output_error(path, e, "-o") from None
+        raise
     return path
 
 
