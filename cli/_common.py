@@ -11,7 +11,8 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from topotraj.toolkit.errors import TopotrajError
+from topotraj.toolkit.errors import TopotrajError, output_error
+from topotraj.toolkit.files import WRITE_ERRNOS
 
 # Tables stay readable when output goes to a file or a CI log (rich would fall back to 80 columns).
 _WIDTH = None if sys.stdout.isatty() else 140
@@ -50,6 +51,10 @@ def user_errors(fn: F) -> F:
             return fn(*args, **kwargs)
         except TopotrajError as e:
             fail(str(e))
+        except OSError as e:  # a writer that does not name its file yet: still one line, not a traceback
+            if e.errno not in WRITE_ERRNOS:
+                raise
+            fail(str(output_error(e.filename or "an output", e)))
         except KeyboardInterrupt:
             err_console.print("interrupted; rerun the same command to resume", highlight=False)
             sys.exit(130)

@@ -69,7 +69,7 @@ MAX_SCALE_ERROR = 0.005
 topotraj (map spacing, keyframe spacing, horizons, the BEV's metres) is taken in the CRS's plane units as
 metres on the ground, so a CRS that stretches them changes every label: Web Mercator (EPSG:3857) by
 1/cos(latitude), 1.52 at KITTI's 49° N. 0.5 % is 0.1 m over a 20 m horizon, under one 0.16 m BEV cell;
-UTM stays within 0.1 % inside its zone and within 0.3 % one zone over at mid-latitudes."""
+UTM stays within 0.1 % inside its zone and is 0.25 % off one zone over at 49° N."""
 
 SCALE_SAMPLES = 64
 """Points of the data at which the scale factor is evaluated (evenly spaced, plus the extreme ones)."""
