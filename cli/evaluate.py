@@ -168,9 +168,7 @@ def eval_command(
     from topotraj.models.predictor import open_predictor
     from topotraj.toolkit.eval.evaluate import EvalConfig, PerturbMode, find_eval_stores
     from topotraj.toolkit.eval.metrics import Variant
-    from topotraj.toolkit.eval.pictures import PicturedModel, Selection, write_pictures
-    from topotraj.toolkit.eval.plots import offset_plot
-    from topotraj.toolkit.eval.report import build_comparison, build_report, write_report, write_rows_csv
+    from topotraj.toolkit.eval.report import build_report
 
     names = [n for s in split or [] for n in s.split(",") if n]
     config = EvalConfig(
@@ -194,25 +192,81 @@ def eval_command(
     results = run_eval(stores, predictors, config)
     reports = [build_report(p.name, str(data), results[i], config, p.run, p.label) for i, p in enumerate(predictors)]
     print_reports(reports, metric)
+    written: list[Path] = []
+    try:  # all or nothing: when one output cannot be written, those this run wrote before it are removed
+        write_outputs(
+            written,
+            reports,
+            results,
+            predictors,
+            stores,
+            config,
+            data,
+            metric,
+            report,
+            pictures,
+            samples,
+            select,
+            seed,
+            export_mcap,
+            with_lidar,
+        )
+    except BaseException:
+        for path in written:
+            path.unlink(missing_ok=True)
+        raise
+
+
+def write_outputs(
+    written: list[Path],
+    reports: list[dict],
+    results: list[list[RecordingResult]],
+    predictors: list[NamedPredictor],
+    stores: list[ShardStore],
+    config: EvalConfig,
+    data: Path,
+    metric: str,
+    report: Path | None,
+    pictures: Path | None,
+    samples: int,
+    select: str,
+    seed: int,
+    export_mcap: Path | None,
+    with_lidar: bool,
+) -> None:
+    """The report (JSON, per-sample CSV, offset plot), pictures and MCAP exports eval was asked for;
+    each path is added to ``written`` once it is complete."""
+    from topotraj.toolkit.eval.pictures import PicturedModel, Selection, write_pictures
+    from topotraj.toolkit.eval.plots import offset_plot
+    from topotraj.toolkit.eval.report import build_comparison, write_report, write_rows_csv
+
     if report:
         doc = reports[0] if len(reports) == 1 else build_comparison(reports)
-        write_report(doc, report)
+        written.append(write_report(doc, report))
         flat = [r for per in results for r in per]
         labels = [p.label for p, per in zip(predictors, results) for _ in per] if len(predictors) > 1 else None
         csv_path = write_rows_csv(flat, report.with_suffix(".csv"), labels)
+        written.append(csv_path)
         console.print(f"report: {report}  per-sample: {csv_path}")
         if len(config.levels_m) > 1:
-            png = offset_plot(reports, report.with_name(report.stem + "-offsets.png"), f"{data} — metric {metric}")
+            png = offset_plot(reports, report.with_name(report.stem + "-offsets.png"), f"{data} — metric {metric}", "--report")
+            written.append(png)
             console.print(f"offset plot: {png}")
     if pictures:
-        drawn = write_pictures(
-            pictures,
-            stores,
-            [PicturedModel(p.label, results[i], p.learned.overlays if p.learned else None) for i, p in enumerate(predictors)],
-            samples,
-            cast(Selection, select),  # checked against SELECTIONS above
-            seed,
-        )
+        before = set(pictures.glob("*.png")) if pictures.is_dir() else set()
+        try:
+            drawn = write_pictures(
+                pictures,
+                stores,
+                [PicturedModel(p.label, results[i], p.learned.overlays if p.learned else None) for i, p in enumerate(predictors)],
+                samples,
+                cast(Selection, select),  # checked against SELECTIONS above
+                seed,
+            )
+        except BaseException:
+            written.extend(p for p in pictures.glob("*.png") if p not in before)  # the pictures drawn before the failure
+            raise
+        written.extend(drawn)
         console.print(
             f"pictures: {len(drawn) - 1} samples ({select} by {predictors[0].label} FDE) and overview.png in {pictures}"
         )
@@ -221,6 +275,7 @@ def eval_command(
 
         names = short_names(predictors)
         for path in export_results(export_mcap, stores, [(names[i], results[i]) for i in range(len(predictors))], with_lidar):
+            written.append(path)
             console.print(f"MCAP for Foxglove: {path}")
 
 
@@ -249,12 +304,16 @@ def run_eval(stores: list[ShardStore], predictors: list[NamedPredictor], config:
 
 def _counted(p: NamedPredictor, bars, task):
     """``p.predict`` advancing ``task`` by each call's samples (and within a call, for trained models)."""
+    from topotraj.toolkit.eval.evaluate import check_finite
+
     base = [bars.tasks[task].completed]
     if p.learned is not None:
         p.learned.progress = lambda done, n: bars.update(task, completed=base[0] + done)
 
     def predict(batch):
         out = p.predict(batch)
+        if p.learned is None:  # trained models check their own output, naming the checkpoint
+            check_finite(out, batch, f"predictor {p.label}", "its inputs (past, route) in this store are incomplete")
         base[0] += len(batch)
         bars.update(task, completed=base[0])
         return out
