@@ -115,7 +115,9 @@ def eval_command(
     perturb_mode: str = typer.Option(
         "lateral", "--perturb-mode", help="lateral: along ego x (reference) | perpendicular: along the route's normal."
     ),
-    seed: int = typer.Option(0, "--seed", help="Seed of the route perturbation (and of --select random)."),
+    seed: int = typer.Option(
+        0, "--seed", help="Seed of the route perturbation, of --select random and of a generative model's sampling."
+    ),
     report: Optional[Path] = typer.Option(
         None,
         "--report",
@@ -142,9 +144,15 @@ def eval_command(
     ),
     device: str = typer.Option("cpu", "--device", help="For trained models: cpu | cuda."),
     batch_size: int = typer.Option(64, "--batch-size", min=1, help="For trained models: samples per inference batch."),
+    overrides: Optional[List[str]] = typer.Option(
+        None,
+        "--set",
+        help="For topotraj-diffusion / topotraj-flow: a sampling setting, e.g. model.sample_steps=2, model.num_samples=32 (repeatable).",
+    ),
 ) -> None:
     """Evaluate predictors on labelled stores and print a table per recording and overall."""
     from topotraj.models.predictor import open_predictor
+    from topotraj.models.zoo.generative import GENERATIVE
 
     if metric not in ("paper", "aligned"):
         fail(f"--metric must be paper or aligned (got {metric!r})")
@@ -174,7 +182,12 @@ def eval_command(
         perturb_mode=cast(PerturbMode, perturb_mode),  # checked above
     )
     stores = find_eval_stores(data, names or None)
-    predictors = [open_predictor(m, device, batch_size) for m in model]
+    sets = list(overrides or [])
+    predictors = [open_predictor(m, device, batch_size, sets, seed) for m in model]
+    if sets and not any(p.name in GENERATIVE for p in predictors):
+        fail(
+            f"--set {' '.join(sets)} changes how a generative model samples; none of the --model is one ({', '.join(GENERATIVE)})"
+        )
     for p in predictors:  # refuse mismatched stores before any work starts
         for s in stores:
             if p.learned is not None:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Optional
+from typing import TYPE_CHECKING, List, Optional
 
 import typer
 
@@ -44,6 +44,10 @@ def predict_command(
     pose_topic: Optional[str] = typer.Option(None, "--pose-topic", help="MCAP/bag: NavSatFix, Odometry or /tf topic for poses."),
     device: str = typer.Option("cpu", "--device", help="For trained models: cpu | cuda."),
     batch_size: int = typer.Option(64, "--batch-size", min=1, help="Keyframes per inference batch."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of a generative model's sampling (topotraj-diffusion / -flow)."),
+    overrides: Optional[List[str]] = typer.Option(
+        None, "--set", help="For a generative model: a sampling setting, e.g. model.sample_steps=2 (repeatable)."
+    ),
 ) -> None:
     """Predict the path ahead at every keyframe, also the last ones that have no future yet."""
     from topotraj.models.predictor import open_predictor
@@ -54,7 +58,7 @@ def predict_command(
         fail("--with-lidar adds scans to the MCAP export; pass --export-mcap FILE too")
     if not source.exists():
         fail(f"{source} does not exist; pass a recording or a store (*.zarr)")
-    predictor = open_predictor(model, device, batch_size)
+    predictor = open_predictor(model, device, batch_size, list(overrides or []), seed)
     is_store = source.name.endswith(STORE_SUFFIX) and (source / "zarr.json").is_file()
     if map_path is None:
         map_path = _store_map(source) if is_store else None

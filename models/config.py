@@ -38,6 +38,8 @@ MODEL_NAMES = (
     "mtp",
     "multipath",
     "covernet",
+    "topotraj-diffusion",
+    "topotraj-flow",
 )
 
 
@@ -69,6 +71,16 @@ class ModelConfig:
     covernet_epsilon_m: float = 0.5
     covernet_trajset: str = ""  # a .npy (S, T, 2) to load instead of building the set from the training GT
     covernet_top: int = 5
+    # the generative decoders (topotraj-diffusion, topotraj-flow; models/zoo/generative.py)
+    denoiser_layers: int = 4  # adaLN transformer blocks of the denoiser (width d_model, heads, ff)
+    diffusion_schedule: str = "cosine"  # "cosine" | "linear" (topotraj-diffusion's training schedule, 1000 steps)
+    anchors: int = 20  # k-means anchors fit on the training GT, the starts of sample_start = "anchors"
+    num_samples: int = 20  # K samples per input (eval: --set model.num_samples=)
+    sample_steps: int = 4  # DDIM / Euler steps per sample (eval: --set model.sample_steps=)
+    sample_start: str = "noise"  # "noise" | "anchors": k-means anchors noised to level `truncate`
+    truncate: float = 0.5  # the start's noise level as a fraction of the schedule (flow: start at t = 1 - truncate)
+    cluster_m: float = 1.0  # samples within this mean point distance (m) form one mode
+    sample_modes: int = 5  # modes returned, ranked by the share of samples in each
 
 
 @dataclass(frozen=True)
@@ -108,6 +120,7 @@ class LossConfig:
     road: float = 1.0
     classification: float = 1.0
     regression: float = 1.0
+    denoise: float = 1.0  # the generative models' noise / velocity MSE (whitened units)
 
 
 @dataclass(frozen=True)

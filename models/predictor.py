@@ -9,20 +9,22 @@ from __future__ import annotations
 
 import hashlib
 import json
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, cast
+from typing import Callable, Sequence, cast
 
 import numpy as np
 import torch
 from torch import nn
 
-from topotraj.models.config import Config, config_from_dict
+from topotraj.models.config import Config, apply_overrides, config_from_dict
 from topotraj.models.data import input_batch, to_model_input
 from topotraj.models.nonlearned import NONLEARNED, predict
 from topotraj.models.training.checkpoint import check_grid, load_checkpoint, resolve_checkpoint
 from topotraj.models.zoo import ZooModel, build_model
-from topotraj.toolkit.errors import StoreError, reason
+from topotraj.models.zoo.generative import GENERATIVE, SAMPLING_KEYS
+from topotraj.toolkit.errors import ConfigError, StoreError, reason
 from topotraj.toolkit.eval.evaluate import EvalBatch
 from topotraj.toolkit.eval.prediction import Prediction
 from topotraj.toolkit.files import sha256_file
@@ -47,11 +49,19 @@ class LoadedModel:
         return self.cfg.model.name
 
 
-def load_model(path: Path | str, device: str | torch.device = "cpu") -> LoadedModel:
-    """A run folder (its best checkpoint) or a checkpoint file → the model on ``device``."""
+def load_model(path: Path | str, device: str | torch.device = "cpu", overrides: Sequence[str] = ()) -> LoadedModel:
+    """A run folder (its best checkpoint) or a checkpoint file → the model on ``device``.
+
+    ``overrides``: ``model.key=value`` changes of how a generative model samples (``SAMPLING_KEYS``), applied
+    to generative models only; any other key would not fit the trained weights and is refused.
+    """
     ckpt_path = resolve_checkpoint(Path(path))
     state = load_checkpoint(ckpt_path)
-    cfg = config_from_dict(state["config"], f"the config stored in {ckpt_path}")
+    doc = state["config"]
+    check_sampling_overrides(overrides)
+    if overrides and doc.get("model", {}).get("name") in GENERATIVE:
+        doc = apply_overrides(doc, overrides)
+    cfg = config_from_dict(doc, f"the config stored in {ckpt_path}" + (f" with --set {' '.join(overrides)}" if overrides else ""))
     grid, params = BevGrid.from_dict(state["grid"]), LabelParams.from_dict(state["label_params"])
     buffers = {k: v.numpy() for k, v in state.get("buffers", {}).items()}
     model, _ = build_model(cfg, grid, params, buffers)
@@ -63,6 +73,24 @@ def load_model(path: Path | str, device: str | torch.device = "cpu") -> LoadedMo
     return LoadedModel(model, cfg, grid, params, ckpt_path, int(state.get("epoch", 0)))
 
 
+def check_sampling_overrides(overrides: Sequence[str]) -> None:
+    """Only a generative model's sampling settings may change after training; one line otherwise."""
+    allowed = [f"model.{k}" for k in SAMPLING_KEYS]
+    for item in overrides:
+        if item.partition("=")[0].strip() not in allowed:
+            raise ConfigError(
+                f"--set {item!r}: a trained model's config is fixed; only the sampling of "
+                f"{' and '.join(GENERATIVE)} may change after training: {', '.join(allowed)}"
+            )
+
+
+def sample_seeds(seed: int, store_name: str, keyframes: np.ndarray) -> torch.Tensor:
+    """A sampling seed per row (N,) int64 from ``--seed``, the store and the keyframe: a sample's draw does not
+    depend on the batch it is predicted in."""
+    base = (int(seed) * 1_000_003 + zlib.crc32(store_name.encode())) % (1 << 40)
+    return torch.as_tensor(base * 1_000_033 + np.asarray(keyframes, np.int64), dtype=torch.int64)
+
+
 class LearnedPredictor:
     """EvalBatch → Prediction for a torch model; batched, no gradients, BEV read from the batch's store.
 
@@ -71,6 +99,7 @@ class LearnedPredictor:
         grid, params: what the model was trained on; stores that disagree are refused.
         past_channel: draw the past mask as a fifth channel.
         progress: ``progress(done, total)`` after each chunk.
+        seed: seeds the generative models' sampling (with the store and keyframe of each row).
     """
 
     def __init__(
@@ -84,8 +113,9 @@ class LearnedPredictor:
         amp_dtype: torch.dtype | None = None,
         progress: Callable[[int, int], None] | None = None,
         channels_last: bool = False,
+        seed: int = 0,
     ):
-        self.model, self.grid, self.params = model, grid, params
+        self.model, self.grid, self.params, self.seed = model, grid, params, seed
         self.device = torch.device(device)
         self.channels_last = channels_last
         if channels_last:
@@ -99,6 +129,7 @@ class LearnedPredictor:
         device: str | torch.device = "cpu",
         batch_size: int = 64,
         progress: Callable[[int, int], None] | None = None,
+        seed: int = 0,
     ) -> LearnedPredictor:
         mode = loaded.cfg.train.channels_last
         channels_last = mode == "on" or (mode == "auto" and torch.device(device).type == "cuda")
@@ -111,6 +142,7 @@ class LearnedPredictor:
             loaded.cfg.model.past_channel,
             progress=progress,
             channels_last=channels_last,
+            seed=seed,
         )
 
     def check_store(self, store: ShardStore) -> None:
@@ -130,9 +162,13 @@ class LearnedPredictor:
             return self.model(x)
 
     @torch.no_grad()
-    def predict_inputs(self, inputs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """Modes (N, K, T, 2) metres and probabilities (N, K) for arrays from :func:`input_batch`."""
-        modes, probs = cast(ZooModel, self.model).modes(self._forward(inputs))
+    def predict_inputs(self, inputs: dict[str, np.ndarray], seeds: torch.Tensor | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Modes (N, K, T, 2) metres and probabilities (N, K) for arrays from :func:`input_batch`; ``seeds`` (N,)
+        seed the sampling of generative models (:func:`sample_seeds`; others ignore them)."""
+        out = self._forward(inputs)
+        if seeds is not None:
+            out["sample_seeds"] = seeds
+        modes, probs = cast(ZooModel, self.model).modes(out)
         return modes.float().cpu().numpy(), probs.float().cpu().numpy()
 
     def _inputs(self, batch: EvalBatch, rows: slice | np.ndarray) -> dict[str, np.ndarray]:
@@ -151,7 +187,9 @@ class LearnedPredictor:
         n = len(batch)
         for a in range(0, n, self.batch_size):
             rows = slice(a, min(a + self.batch_size, n))
-            m, p = self.predict_inputs(self._inputs(batch, rows))
+            assert batch.keyframe is not None  # _inputs refuses a batch without them
+            seeds = sample_seeds(self.seed, batch.store.name, batch.keyframe[rows])
+            m, p = self.predict_inputs(self._inputs(batch, rows), seeds)
             modes.append(m)
             probs.append(p)
             if self.progress:
@@ -203,16 +241,19 @@ class NamedPredictor:
     learned: LearnedPredictor | None = None
 
 
-def open_predictor(spec: str, device: str = "cpu", batch_size: int = 64) -> NamedPredictor:
-    """``spec`` is a non-learned predictor's name or a run folder / checkpoint of ``topotraj train``."""
+def open_predictor(
+    spec: str, device: str = "cpu", batch_size: int = 64, overrides: Sequence[str] = (), seed: int = 0
+) -> NamedPredictor:
+    """``spec`` is a non-learned predictor's name or a run folder / checkpoint of ``topotraj train``;
+    ``overrides`` and ``seed``: a generative model's sampling settings (:func:`load_model`) and seed."""
     if spec in NONLEARNED:
         return NamedPredictor(spec, spec, lambda b: predict(spec, b.past, b.route_past, b.route))
     if not Path(spec).exists():
         raise StoreError(
             f"--model {spec!r} is neither a predictor ({', '.join(NONLEARNED)}) nor an existing run folder or checkpoint"
         )
-    loaded = load_model(spec, device)
-    learned = LearnedPredictor.from_loaded(loaded, device, batch_size)
+    loaded = load_model(spec, device, overrides)
+    learned = LearnedPredictor.from_loaded(loaded, device, batch_size, seed=seed)
     return NamedPredictor(loaded.name, f"{loaded.name} ({spec})", learned, run_info(loaded, device), learned)
 
 

@@ -22,11 +22,12 @@ from topotraj.toolkit.labels.samples import LabelParams
 from .anchors import greedy_trajectory_set, kmeans_anchors, match_waypoint_convention
 from .backbone import PixorFPN, check_stride
 from .covernet import CoverNet
+from .generative import GENERATIVE, GenerativeCriterion, GenerativeTrajNet, fit_generative
 from .losses import CoverNetCriterion, MTPCriterion, TopoTrajCriterion
 from .mtp import MTP, BaselineBody
 from .topotraj_net import ABLATIONS, TopoTrajNet
 
-NEEDS_FIT = ("multipath", "covernet")
+NEEDS_FIT = ("multipath", "covernet", *GENERATIVE)
 """Models whose fixed trajectories (anchors / set) are fit on the training ground truth before training."""
 
 
@@ -74,6 +75,10 @@ def fit_buffers(cfg: Config, params: LabelParams, fit: FitData | None) -> tuple[
         if fit is None:
             raise ConfigError("covernet builds its trajectory set from the training ground truth; pass training data")
         return {"trajset": greedy_trajectory_set(fit.future, m.covernet_epsilon_m)}, ""
+    if name in GENERATIVE:
+        if fit is None:
+            raise ConfigError(f"{name} fits its anchors and waypoint scale on the training ground truth; pass training data")
+        return fit_generative(fit.future, m.anchors, fit.seed), ""
     return {}, ""
 
 
@@ -111,6 +116,12 @@ def build_model(cfg: Config, grid: BevGrid, params: LabelParams, buffers: dict[s
             m.decoder_layers,
         )
         return model, TopoTrajCriterion(w, waypoint=not ab.heatmap_only)
+    if name in GENERATIVE:
+        missing = [k for k in ("anchors", "traj_mean", "traj_std") if k not in buffers]
+        if missing:
+            raise ConfigError(f"{name} needs its fitted {', '.join(missing)} (fit_buffers) or a checkpoint that holds them")
+        gen = GenerativeTrajNet(backbone, grid, t, GENERATIVE[name], buffers, m)
+        return gen, GenerativeCriterion(gen, w)
     body = BaselineBody(backbone, m.trunk_depth, m.trunk_relu, tuple(m.regression_widths))
     if name == "mtp":
         return MTP(body, m.modes, t, m.fc_hidden), MTPCriterion(w, m.mtp_angle_deg)

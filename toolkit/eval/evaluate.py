@@ -79,6 +79,7 @@ class EvalConfig:
     seed: int = 0
     perturb_mode: PerturbMode = "lateral"
     num_points: int = 10
+    ks: tuple[int, ...] = (1, 2, 3, 4, 5)  # minADE_k / HitRate_k for each k up to the predictor's mode count
 
 
 @dataclass
@@ -161,7 +162,7 @@ def evaluate_store(
             pred = predictor(b)
             if res.first is None:
                 res.first = (b, pred)
-            rows = metrics.per_sample(pred.modes, pred.probs, b.future, config.variant)
+            rows = metrics.per_sample(pred.modes, pred.probs, b.future, config.variant, config.ks)
             res.by_level[level].append({k: float(np.mean(v)) for k, v in rows.items()})
             for i in range(len(b)):
                 row = {
