@@ -82,6 +82,14 @@ def test_shapes_losses_and_modes(name):
     assert (samples[..., 0].abs() <= 8.0 + 1e-4).all() and (samples[..., 1] <= 12.0 + 1e-4).all()
 
 
+def test_the_past_channel_is_a_fifth_input_plane():
+    model, _ = _tiny("topotraj-flow", ["model.past_channel=true"])
+    model.eval()
+    with torch.no_grad():
+        modes, probs = model.modes(model(torch.rand(1, 5, *TINY_GRID.shape)))
+    assert modes.shape == (1, 5, 10, 2) and torch.isfinite(modes).all()
+
+
 def test_buffers_are_fit_on_the_ground_truth():
     fut = _future(200)
     bufs = fit_buffers(load_config("lite", ["model.name=topotraj-flow", "model.anchors=4"]), LabelParams(), FitData(fut))[0]
