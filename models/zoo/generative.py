@@ -33,7 +33,16 @@ from topotraj.toolkit.grid import BevGrid
 from .anchors import kmeans_anchors
 from .backbone import PixorFPN
 from .denoiser import BevCondition, TrajectoryDenoiser
-from .diffusion import TRAIN_STEPS, alpha_bar, cluster_modes, ddim_sample, diffusion_loss, euler_sample, flow_loss
+from .diffusion import (
+    TRAIN_STEPS,
+    alpha_bar,
+    cluster_modes,
+    ddim_sample,
+    diffusion_loss,
+    euler_sample,
+    flow_loss,
+    noise_start,
+)
 from .heads import RoadHead, Trunk
 from .losses import road_bce
 
@@ -173,7 +182,7 @@ class GenerativeTrajNet(nn.Module):
             if anchors is None:
                 x = ddim_sample(net, noise, self.alpha_bar, s.steps, None, self.clip)
             else:
-                step = max(0, min(TRAIN_STEPS - 1, round(s.truncate * (TRAIN_STEPS - 1))))
+                step = max(0, min(noise_start(self.alpha_bar), round(s.truncate * (TRAIN_STEPS - 1))))
                 a0 = self.alpha_bar[step]
                 x = ddim_sample(net, a0.sqrt() * anchors + (1 - a0).sqrt() * noise, self.alpha_bar, s.steps, step, self.clip)
         else:
