@@ -298,6 +298,10 @@ def test_flow_samples_from_anchors_at_eval_and_refuses_other_settings(stores, tm
     rep = _eval(run, data, tmp_path / "a.json", "--set", "model.sample_start=anchors", "--set", "model.num_samples=8")
     model_cfg = rep["model_run"]["config"]["model"]
     assert model_cfg["sample_start"] == "anchors" and model_cfg["num_samples"] == 8 and "minADE_5" in rep["metrics"]
+    out = tmp_path / "pred.json"
+    res = _invoke("predict", stores["val"], "--model", run, "-o", out, "--seed", "1", "--set", "model.sample_steps=1")
+    assert res.exit_code == 0, res.output
+    assert out.exists() and out.stat().st_size > 0
     res = _invoke("eval", "--model", run, "--data", data, "--set", "model.d_model=32")
     assert res.exit_code == 1 and "model.sample_steps" in res.output and "Traceback" not in res.output
     res = _invoke("eval", "--model", "const-vel", "--data", data, "--set", "model.sample_steps=2")
