@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Optional
+from typing import TYPE_CHECKING, List, Optional
 
 import typer
 
@@ -44,6 +44,10 @@ def predict_command(
     pose_topic: Optional[str] = typer.Option(None, "--pose-topic", help="MCAP/bag: NavSatFix, Odometry or /tf topic for poses."),
     device: str = typer.Option("cpu", "--device", help="For trained models: cpu | cuda."),
     batch_size: int = typer.Option(64, "--batch-size", min=1, help="Keyframes per inference batch."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of a generative model's sampling (topotraj-diffusion / -flow)."),
+    overrides: Optional[List[str]] = typer.Option(
+        None, "--set", help="For a generative model: a sampling setting, e.g. model.sample_steps=2 (repeatable)."
+    ),
 ) -> None:
     """Predict the path ahead at every keyframe, also the last ones that have no future yet."""
     if out.suffix not in FORMATS:
@@ -62,7 +66,7 @@ def predict_command(
     from topotraj.toolkit.shards.store import ShardStore
     from topotraj.toolkit.sources import SourceOptions
 
-    predictor = open_predictor(model, device, batch_size)
+    predictor = open_predictor(model, device, batch_size, list(overrides or []), seed)
     is_store = source.name.endswith(STORE_SUFFIX) and (source / "zarr.json").is_file()
     if map_path is None:
         map_path = _store_map(source) if is_store else None

@@ -108,6 +108,20 @@ for _entry in (
         fit="covernet:fit_trajset",
         modes="top k of the set",
     ),
+    ModelEntry(
+        "topotraj-diffusion",
+        "conditional diffusion over the waypoints (DDIM from noise or noised k-means anchors), K samples clustered",
+        "generative:build_generative",
+        fit="generative:fit_buffers",
+        modes="K samples → ranked modes",
+    ),
+    ModelEntry(
+        "topotraj-flow",
+        "the same denoiser trained by flow matching (rectified flow), 1–4 Euler steps, K samples clustered",
+        "generative:build_generative",
+        fit="generative:fit_buffers",
+        modes="K samples → ranked modes",
+    ),
 ):
     register_model(_entry)
 

@@ -34,9 +34,7 @@ class StoreExporter:
             "recording": str(store.attrs.get("source", {}).get("path", "")),
             "crs": str(store.attrs.get("crs", "")),
         }
-        self.writer = FoxgloveExport(
-            path, metadata=meta, image=image, crs=store.attrs.get("crs") or None, option="--export-mcap"
-        )
+        self.writer = FoxgloveExport(path, metadata=meta, image=image, crs=store.attrs.get("crs") or None, option="--export-mcap")
 
     def write(self, batch: EvalBatch, predictions: dict[str, Prediction]) -> None:
         """One frame per row of ``batch``; ``predictions`` maps each predictor's name to its output."""
