@@ -21,7 +21,7 @@ def test_every_entry_resolves_to_callables():
         assert callable(entry.load_builder()), entry.name
         fit = entry.load_fit()
         assert (fit is not None) == (entry.name in NEEDS_FIT) and (fit is None or callable(fit))
-    assert set(NEEDS_FIT) == {"multipath", "covernet"}
+    assert set(NEEDS_FIT) == {"multipath", "covernet", "topotraj-diffusion", "topotraj-flow"}
 
 
 def test_docs_table_names_every_model():
@@ -59,7 +59,7 @@ def test_config_literals_are_the_schema_enums():
             if typing.get_origin(hint) is typing.Literal:
                 assert list(typing.get_args(hint)) == props[section]["properties"][name]["enum"], f"{section}.{name}"
                 checked += 1
-    assert checked == 4  # multipath_loss, amp, channels_last, val_metric
+    assert checked == 6  # multipath_loss, diffusion_schedule, sample_start, amp, channels_last, val_metric
 
 
 def test_the_loader_augments_with_the_config_numbers():
