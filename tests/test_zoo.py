@@ -1,4 +1,10 @@
-"""The model zoo on the paper grid: output shapes, and parameter counts against a layer-by-layer formula."""
+"""The model zoo on the paper grid: output shapes, and parameter counts against a layer-by-layer formula.
+
+Counts and shapes on the paper grid are taken on torch's ``meta`` device (parameters and activations without
+storage: the same modules and the same forward, no arithmetic), so the paper-size models cost no memory or
+time. What needs numbers (softmax sums, the decode through the grid, probability order) runs one real forward
+under ``no_grad`` on ``SMALL``: the paper's extents at twice the cell size, so the decode formula is the paper's.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +19,18 @@ from topotraj.toolkit.grid import BevGrid
 from topotraj.toolkit.labels.samples import LabelParams
 
 GRID, PARAMS = BevGrid(), LabelParams()
+SMALL = BevGrid(cell_m=0.32)  # 150 × 200, the paper's 64 m × 48 m
+META = torch.device("meta")
+
+
+def on_meta(build, *args):
+    """``build(*args)`` with every tensor it creates on the meta device."""
+    with META:
+        return build(*args)
+
+
+def meta_input(*shape: int) -> torch.Tensor:
+    return torch.empty(*shape, device=META)
 
 
 def conv_bn(cin, cout, k=3):  # conv without bias + BN (weight, bias)
@@ -71,13 +89,13 @@ def paper():
 
 
 def test_backbone_gives_the_paper_feature_maps(paper):
-    bb = PixorFPN()
-    p4, c5 = bb(torch.zeros(1, 4, *GRID.shape))
+    bb = on_meta(PixorFPN)
+    p4, c5 = bb(meta_input(1, 4, *GRID.shape))
     assert tuple(p4.shape) == (1, 96, 75, 100) and tuple(c5.shape) == (1, 384, 19, 25)
     assert bb.stride == 4
     assert count_parameters(bb) == backbone_formula()
     feats = []
-    x = bb.stem(torch.zeros(1, 4, *GRID.shape))
+    x = bb.stem(meta_input(1, 4, *GRID.shape))
     for st in bb.stages:
         x = st(x)
         feats.append(tuple(x.shape[1:]))
@@ -96,18 +114,29 @@ def test_backbone_gives_the_paper_feature_maps(paper):
     ],
 )
 def test_paper_model_and_ablations(paper, name, parts):
-    model, _ = build_model(paper.with_model(name), GRID, PARAMS)
+    cfg = paper.with_model(name)
+    model, _ = on_meta(build_model, cfg, GRID, PARAMS)
     assert count_parameters(model) == topotraj_formula(**parts)
     model.eval()
-    with torch.no_grad():
-        out = model(torch.rand(2, 4, *GRID.shape))
-        modes, probs = model.modes(out)
+    out = model(meta_input(2, 4, *GRID.shape))
+    modes, probs = model.modes(out)
     assert tuple(out["uv"].shape) == (2, 10, 2)
-    assert (out["heatmap"] is not None) == (parts.get("position", True) or parts.get("heatmap_only", False))
+    has_heatmap = parts.get("position", True) or parts.get("heatmap_only", False)
+    assert (out["heatmap"] is not None) == has_heatmap
     if out["heatmap"] is not None:
         assert tuple(out["heatmap"].shape) == (2, 10, 75, 100)
-        assert torch.allclose(out["heatmap"].sum(dim=(2, 3)), torch.ones(2, 10), atol=1e-5)  # spatial softmax
     assert (out["road_logits"] is not None) == parts.get("road", True)
+    assert tuple(modes.shape) == (2, 1, 10, 2) and tuple(probs.shape) == (2, 1)
+    # the numbers, from one real forward on the small grid
+    torch.manual_seed(0)
+    model, _ = build_model(cfg, SMALL, PARAMS)
+    model.eval()
+    with torch.no_grad():
+        out = model(torch.rand(2, 4, *SMALL.shape))
+        modes, probs = model.modes(out)
+    assert (out["heatmap"] is not None) == has_heatmap and (out["road_logits"] is not None) == parts.get("road", True)
+    if out["heatmap"] is not None:
+        assert torch.allclose(out["heatmap"].sum(dim=(2, 3)), torch.ones(2, 10), atol=1e-5)  # spatial softmax
     assert tuple(modes.shape) == (2, 1, 10, 2) and torch.all(probs == 1)
     # decoded through the grid: u = (x + 32)/64, v = (32 − y)/48
     uv = out["uv"][0, 3]
@@ -118,34 +147,46 @@ def test_baselines_shapes_and_counts(paper):
     head = conv_bn(384, 512) + conv_bn(512, 1024)
     body = backbone_formula() + 4 * conv_bn(96, 96) + (9 * 96 + 1) + head
     fit = FitData(future=torch.randn(200, 10, 2).cumsum(1).numpy(), seed=0)
+    torch.manual_seed(0)
+    x = torch.rand(2, 4, *SMALL.shape)
     for name, outputs in (("mtp", 3 * 20 + 3), ("multipath", 3 * 20 + 3)):
         cfg = paper.with_model(name)
-        model, _ = build_model(cfg, GRID, PARAMS, fit_buffers(cfg, PARAMS, fit)[0])
+        buffers = fit_buffers(cfg, PARAMS, fit)[0]
+        model, _ = on_meta(build_model, cfg, GRID, PARAMS, buffers)
         assert count_parameters(model) == body + 1024 * 4096 + 4096 + 4096 * outputs + outputs
-        out = model(torch.rand(2, 4, *GRID.shape))
-        modes, probs = model.modes(out)
+        modes, probs = model.modes(model(meta_input(2, 4, *GRID.shape)))
+        assert tuple(modes.shape) == (2, 3, 10, 2) and tuple(probs.shape) == (2, 3)
+        model, _ = build_model(cfg, SMALL, PARAMS, buffers)
+        with torch.no_grad():
+            modes, probs = model.modes(model(x))
         assert tuple(modes.shape) == (2, 3, 10, 2) and torch.allclose(probs.sum(1), torch.ones(2))
     cfg = paper.with_model("covernet")
     buffers, _ = fit_buffers(cfg, PARAMS, fit)
-    model, _ = build_model(cfg, GRID, PARAMS, buffers)
+    model, _ = on_meta(build_model, cfg, GRID, PARAMS, buffers)
     s = len(buffers["trajset"])
     assert count_parameters(model) == body + 1024 * 4096 + 4096 + 4096 * s + s
-    modes, probs = model.modes(model(torch.rand(2, 4, *GRID.shape)))
+    modes, probs = model.modes(model(meta_input(2, 4, *GRID.shape)))
+    assert modes.shape[1:] == (min(5, s), 10, 2)
+    model, _ = build_model(cfg, SMALL, PARAMS, buffers)
+    with torch.no_grad():
+        modes, probs = model.modes(model(x))
     assert modes.shape[1:] == (min(5, s), 10, 2) and torch.all(probs[:, :-1] >= probs[:, 1:])
 
 
 def test_lite_profile_reaches_the_target_stride():
     cfg = load_config("lite")
-    model, _ = build_model(cfg, GRID, PARAMS)
-    p, _ = model.backbone(torch.zeros(1, 4, *GRID.shape))
+    model, _ = on_meta(build_model, cfg, GRID, PARAMS)
+    p, _ = model.backbone(meta_input(1, 4, *GRID.shape))
     assert tuple(p.shape[-2:]) == (75, 100)
-    assert count_parameters(model) < count_parameters(build_model(load_config("paper"), GRID, PARAMS)[0]) / 3
+    paper_model, _ = on_meta(build_model, load_config("paper"), GRID, PARAMS)
+    assert count_parameters(model) < count_parameters(paper_model) / 3
 
 
 def test_past_channel_takes_five_planes():
     cfg = load_config("lite", ["model.past_channel=true"])
     model, _ = build_model(cfg, GRID, PARAMS)
-    assert tuple(model(torch.zeros(1, 5, *GRID.shape))["uv"].shape) == (1, 10, 2)
+    with torch.no_grad():
+        assert tuple(model(torch.zeros(1, 5, *GRID.shape))["uv"].shape) == (1, 10, 2)
 
 
 def test_a_stride_that_misses_the_targets_is_refused():
