@@ -1,8 +1,14 @@
-"""Shared test fixtures: where the read-only real data lives, and skipping cleanly when it is absent."""
+"""Shared test fixtures: where the read-only real data lives, and skipping cleanly when it is absent; the CLI run
+in this process."""
 
 from __future__ import annotations
 
+import os
+import sys
+import traceback
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Mapping
 
 import numpy as np
 import pytest
@@ -24,6 +30,22 @@ def shared_data() -> Path:
     return shared_path()
 
 
+# `make test-fast` runs `pytest -m "not integration"`: the unit tests, for the edit loop. Left out are the tests
+# that run the product end to end (CLI pipelines, the demo, training, eval and predict with a trained model, real
+# processes sent signals): a test is one of those when its module is listed here, when it uses one of these
+# fixtures (each builds trained runs or long recordings), or when it carries @pytest.mark.integration itself.
+INTEGRATION_MODULES = frozenset({"test_cli_pipeline", "test_synth_cli", "test_use_model"})
+INTEGRATION_FIXTURES = frozenset({"stores", "lidar_pair", "lidar_store"})
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        module = getattr(item, "module", None)
+        name = module.__name__ if module is not None else ""
+        if name in INTEGRATION_MODULES or INTEGRATION_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.integration)
+
+
 def make_lidar_drive(root: Path, length_m: float = 400.0, seed: int = 5, points: int = 2000, drive: int = 9000):
     """A KITTI raw drive with OXTS (plain generated geometry) and uniform random Velodyne scans.
 
@@ -40,3 +62,54 @@ def make_lidar_drive(root: Path, length_m: float = 400.0, seed: int = 5, points:
         pts = rng.uniform([-40, -40, -3.5, 0], [40, 40, 2, 1], size=(points, 4)).astype("<f4")
         pts.tofile(drive / "velodyne_points" / "data" / f"{i:010d}.bin")
     return drive, clicks
+
+
+@dataclass(frozen=True)
+class CliRun:
+    """What one ``topotraj`` run gave, with the fields of :class:`subprocess.CompletedProcess` the tests read."""
+
+    args: list[str]
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def run_cli(*args, cwd: Path | None = None, env: Mapping[str, str] | None = None) -> CliRun:
+    """``topotraj ARGS`` in this process through Typer's ``CliRunner``: the real app, the arguments parsed as on
+    the command line, stdout and stderr apart, the exit code the process would have.
+
+    Where a fresh process differs, this closes the gap: an exception that escapes a command ends a real run with
+    its traceback on stderr and exit code 1, so it is written to ``stderr`` here too (a test that a command fails
+    in one line without a traceback still sees one); the working directory and torch's thread count, which a
+    command may change for its process, are put back afterwards. What needs a real process (signals, a fresh
+    interpreter's imports, torchrun) stays a subprocess in its test.
+    """
+    from typer.testing import CliRunner
+
+    from topotraj.cli.app import app
+
+    argv = [str(a) for a in args]
+    torch = sys.modules.get("torch")
+    threads = torch.get_num_threads() if torch is not None else None
+    old_cwd = os.getcwd()
+    try:
+        if cwd is not None:
+            os.chdir(cwd)
+        res = CliRunner().invoke(app, argv, env=env, prog_name="topotraj")
+    finally:
+        os.chdir(old_cwd)
+        torch = sys.modules.get("torch")
+        if torch is not None and threads is not None and torch.get_num_threads() != threads:
+            torch.set_num_threads(threads)
+    stderr = res.stderr
+    if res.exception is not None and not isinstance(res.exception, SystemExit) and res.exc_info is not None:
+        stderr += "".join(traceback.format_exception(*res.exc_info))
+    return CliRun(argv, res.exit_code, res.stdout, stderr)
+
+
+def topotraj(*args, cwd: Path | None = None, check: bool = True, env: Mapping[str, str] | None = None) -> CliRun:
+    """:func:`run_cli`; with ``check`` a non-zero exit fails the test with the command's output."""
+    run = run_cli(*args, cwd=cwd, env=env)
+    if check and run.returncode != 0:
+        raise AssertionError(f"topotraj {' '.join(run.args)} failed ({run.returncode}):\n{run.stdout}\n{run.stderr}")
+    return run

@@ -1,11 +1,14 @@
-"""The real CLI, run as a user would: build-map → ingest → eval on the shared KITTI tracks, and demo."""
+"""The real CLI, run as a user would: build-map → ingest → eval on the shared KITTI tracks, and demo.
+
+The commands run in-process (``conftest.topotraj``); one test runs the installed console script in a fresh process."""
 
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
-from conftest import shared_path
+from conftest import shared_path, topotraj  # topotraj: the CLI run in this process
 
 from topotraj.schemas import errors as schema_errors
 from topotraj.toolkit.sources.kitti import ODOMETRY_TO_RAW
@@ -14,11 +17,11 @@ PAPER_SAMPLES = {"08": 1687, "09": 652, "10": 349}
 DRIVES = ODOMETRY_TO_RAW
 
 
-def topotraj(*args, cwd=None, check=True):
-    proc = subprocess.run([sys.executable, "-m", "topotraj.cli.app", *map(str, args)], cwd=cwd, capture_output=True, text=True)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"topotraj {' '.join(map(str, args))} failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
-    return proc
+def console_script(*args) -> subprocess.CompletedProcess:
+    """The installed ``topotraj`` console script in a fresh process (``python -m`` where it is not installed)."""
+    script = Path(sys.executable).with_name("topotraj")
+    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "topotraj.cli.app"]
+    return subprocess.run([*cmd, *map(str, args)], capture_output=True, text=True, timeout=300)
 
 
 @pytest.mark.parametrize("seq", sorted(PAPER_SAMPLES))
@@ -100,8 +103,8 @@ def test_a_failing_recording_does_not_stop_the_others(tmp_path):
     (broken / "oxts" / "data").mkdir(parents=True)
     (broken / "oxts" / "data" / "0000000000.txt").write_text("1 2 3\n")
     (broken / "oxts" / "timestamps.txt").write_text("2011-09-30 12:00:00.000000000\n")
-    p = topotraj("ingest", broken, drive, "--map", clicks, "-o", tmp_path / "s", check=False)
-    assert p.returncode == 1
+    p = console_script("ingest", broken, drive, "--map", clicks, "-o", tmp_path / "s")  # a real process: its exit code
+    assert p.returncode == 1 and "Traceback" not in p.stderr
     assert "0000000000.txt: expected 30 OXTS fields" in p.stderr and "1 of 2 recording(s) failed" in p.stderr
     assert (tmp_path / "s" / f"{drive.name}.zarr" / "zarr.json").is_file()
 

@@ -1,12 +1,11 @@
-"""`topotraj synth` as a user runs it: every format, then ingest each and get the same samples."""
+"""`topotraj synth` as a user runs it (in-process): every format, then ingest each and get the same samples."""
 
 import hashlib
 import json
 
 import numpy as np
 import pytest
-from conftest import shared_path
-from test_cli_pipeline import topotraj
+from conftest import shared_path, topotraj  # topotraj: the CLI run in this process
 
 
 def _digest(path):
