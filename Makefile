@@ -4,7 +4,7 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 
-.PHONY: setup test lint typecheck demo bench clean
+.PHONY: setup test test-fast lint typecheck demo bench clean
 
 setup: $(STAMP)
 
@@ -18,6 +18,10 @@ $(STAMP): pyproject.toml setup.py
 
 test: lint typecheck
 	$(BIN)/pytest tests
+
+# The edit loop: the unit tests alone, without lint, types or the end-to-end runs (tests/conftest.py says which).
+test-fast: setup
+	$(BIN)/pytest tests -m "not integration"
 
 # Lint and format check (ruff), configured in pyproject.toml.
 lint: setup
