@@ -1,4 +1,5 @@
-"""``topotraj build-map`` as a user runs it: the real console entry point, files written, errors on one line."""
+"""``topotraj build-map`` as a user runs it: the real console entry point (one test in a fresh interpreter, the others
+in this process), files written, errors on one line."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
-from conftest import shared_path
+from conftest import run_cli, shared_path
 from test_maps import node_latlon, write_csv_plain, write_grid_osm, write_kml_line
 from typer.testing import CliRunner
 
@@ -27,7 +28,7 @@ def topotraj(*args: str) -> subprocess.CompletedProcess:
 def test_builds_the_reference_map(tmp_path):
     hmi = shared_path("kitti-topometric", "kitti_10_hmi.csv")
     out = tmp_path / "maps" / "kitti_10.geojson"
-    run = topotraj(str(hmi), "-o", str(out))
+    run = run_cli(*_SUB, str(hmi), "-o", str(out))  # in this process; the test below runs a fresh one
     assert run.returncode == 0, run.stderr
     m = read_map(out)
     assert m.crs == "EPSG:32632" and len(m) == sum(1 for line in hmi.read_text().splitlines() if line.strip())

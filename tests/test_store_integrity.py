@@ -1,11 +1,11 @@
 """Stores detect corruption: checksums, ``inspect --verify``, one-line read errors, interrupted swaps, locks."""
 
 import json
-import subprocess
-import sys
+import shutil
 
 import pytest
 import zarr
+from conftest import run_cli
 
 from topotraj.toolkit.errors import StoreError
 from topotraj.toolkit.ingest import IngestOptions, ingest_recording, load_map
@@ -26,15 +26,24 @@ def drive(tmp_path_factory):
     return write_plain_drive(tmp_path_factory.mktemp("plain"), seed=3, length_m=300)
 
 
-@pytest.fixture
-def store(drive, tmp_path):
+@pytest.fixture(scope="module")
+def pristine(drive, tmp_path_factory):
     d, clicks = drive
-    return ingest_recording(d, tmp_path / "out", load_map(clicks)).store
+    return ingest_recording(d, tmp_path_factory.mktemp("pristine"), load_map(clicks)).store
+
+
+@pytest.fixture
+def store(pristine, tmp_path):
+    """A fresh copy of one ingested store for each test to damage (a copy is quicker than an ingest)."""
+    out = tmp_path / "out" / pristine.name
+    shutil.copytree(pristine, out)
+    return out
 
 
 def inspect(*args):
-    proc = subprocess.run([sys.executable, "-m", "topotraj.cli.app", "inspect", *map(str, args)], capture_output=True, text=True)
-    return proc.returncode, proc.stdout + proc.stderr
+    """``topotraj inspect ARGS`` in this process: its exit code and output."""
+    run = run_cli("inspect", *args)
+    return run.returncode, run.stdout + run.stderr
 
 
 def edit_meta(path, fn):
