@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import os
+import select
 import shutil
 import signal
 import subprocess
@@ -141,6 +142,31 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _still_running_after(pids: list[int], seconds: float) -> list[int]:
+    """Wait up to ``seconds`` for every one of ``pids`` to end, woken by each end (a pidfd turns readable when
+    its process exits, zombie or reaped), not by a timer; the pids still running then."""
+    fds: dict[int, int] = {}
+    for pid in pids:
+        try:
+            fds[os.pidfd_open(pid)] = pid
+        except ProcessLookupError:  # ended already
+            pass
+    poller = select.poll()
+    for fd in fds:
+        poller.register(fd, select.POLLIN)
+    deadline = time.monotonic() + seconds
+    try:
+        while len(fds) > 0 and (rest := deadline - time.monotonic()) > 0:
+            for fd, _ in poller.poll(rest * 1000):
+                poller.unregister(fd)
+                os.close(fd)
+                del fds[fd]
+        return [pid for pid in fds.values() if _alive(pid)]
+    finally:
+        for fd in fds:
+            os.close(fd)
+
+
 def _bev_done(part: Path) -> int:
     try:
         return int(zarr.open_group(str(part), mode="r").attrs.get("resume", {}).get("bev_done", 0))
@@ -173,14 +199,11 @@ def _kill_batch(cmd: list[str], stores: list[Path], sig: signal.Signals, log: Pa
     deadline = time.monotonic() + 120
     while not (all(p.exists() for p in parts) and max(map(_bev_done, parts)) >= bev_rows):
         assert parent.poll() is None and time.monotonic() < deadline, log.read_text()
-        time.sleep(0.1)
+        time.sleep(0.1)  # another process's progress on disk: nothing to wait on but a look now and then
     workers = _children(parent.pid)
     assert len(workers) >= 2
     os.kill(parent.pid, sig)
-    deadline = time.monotonic() + 3
-    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    left = [w for w in workers if _alive(w)]
+    left = _still_running_after(workers, 3)
     for w in left:
         os.kill(w, signal.SIGKILL)
     parent.wait(timeout=30)
