@@ -1,5 +1,5 @@
 """Training: configs, an overfit run, resume equality (after an epoch and after Ctrl-C), DDP on gloo,
-every model through the real CLI (train → eval --model), and bad input refused in one line."""
+every model through the real CLI (train → eval --model, in-process), and bad input refused in one line."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 import torch
-from conftest import make_lidar_drive
+from conftest import make_lidar_drive, topotraj  # topotraj: the CLI run in this process
 
 from topotraj.models.config import check_grid, load_config
 from topotraj.models.data import NO_AUGMENT, TrajectoryDataset, collate, to_model_input
@@ -23,13 +23,6 @@ from topotraj.toolkit.grid import BevGrid
 from topotraj.toolkit.ingest import ingest_recording, load_map
 
 FAST = ["train.batch_size=16", "train.val_batch_size=32"]
-
-
-def topotraj(*args, check=True, env=None):
-    proc = subprocess.run([sys.executable, "-m", "topotraj.cli.app", *map(str, args)], capture_output=True, text=True, env=env)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"topotraj {' '.join(map(str, args))} failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
-    return proc
 
 
 @pytest.fixture(scope="module")
