@@ -7,9 +7,9 @@ from typing import List, Optional
 
 import typer
 from rich.markup import escape
-from rich.progress import TaskID
 from rich.table import Table
 
+from topotraj.toolkit.engine import make_engine
 from topotraj.toolkit.ingest import IngestFailure, IngestOptions, IngestResult, ingest_many
 from topotraj.toolkit.labels.samples import LabelParams
 from topotraj.toolkit.maps.build import resolve_crs
@@ -20,7 +20,7 @@ from topotraj.toolkit.shards.store import find_stores
 from topotraj.toolkit.sources import SourceOptions
 
 from ._common import console, err_console, fail, finite, positive, user_errors
-from .progress import make_progress, stage_bars
+from .progress import fleet_bar, make_progress, recording_bars, stage_bars
 
 
 def _label_params(spacing: float, include_current: bool) -> LabelParams:
@@ -71,7 +71,17 @@ def ingest_command(
         ),
     ),
     no_lidar: bool = typer.Option(False, "--no-lidar", help="Ingest poses and labels only, skip the LiDAR BEV."),
-    workers: int = typer.Option(1, "--workers", min=1, help="Recordings ingested in parallel (processes)."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Recordings ingested in parallel (processes; --engine process)."),
+    engine: str = typer.Option(
+        "process",
+        "--engine",
+        help="Where recordings are ingested: local (this process), process (--workers processes), ray (a Ray cluster).",
+    ),
+    ray_address: Optional[str] = typer.Option(
+        None,
+        "--ray-address",
+        help="--engine ray: auto (the cluster of this machine) or ray://HOST:PORT; absent: a local Ray for this run.",
+    ),
     crs: Optional[str] = typer.Option(
         None, "--crs", help="Projected CRS for the poses, e.g. EPSG:32632 (default: the UTM zone of the data)."
     ),
@@ -101,16 +111,13 @@ def ingest_command(
             salvage=salvage,
         ),
     )
+    runner = make_engine(engine, workers, ray_address)
     with make_progress() as bars:
-        tasks: dict[tuple[str, str], TaskID] = {}
-
-        def progress(source: str, stage: str, done: int, total: int) -> None:
-            key = (source, stage)
-            if key not in tasks:
-                tasks[key] = bars.add_task(f"{Path(source).name} {stage}", total=total)
-            bars.update(tasks[key], completed=done, total=total)
-
-        outcomes = ingest_many(list(sources), out, maps, options, workers, progress)
+        if runner.name == "ray":  # a cluster's recordings: one bar for all of them
+            progress, done = fleet_bar(bars, len(sources))
+        else:
+            progress, done = recording_bars(bars), None
+        outcomes = ingest_many(list(sources), out, maps, options, workers, progress, engine=runner, done=done)
     results = [r for r in outcomes if isinstance(r, IngestResult)]
     failures = [r for r in outcomes if isinstance(r, IngestFailure)]
     for f in failures:

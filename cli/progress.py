@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import time
 from contextlib import contextmanager
-from typing import Iterator
+from pathlib import Path
+from typing import Any, Callable, Iterator
 
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -34,3 +36,41 @@ def stage_bars(label: str) -> Iterator:
             bars.update(tasks[stage], completed=done, total=total)
 
         yield callback
+
+
+def recording_bars(bars: Progress) -> Callable[[str, str, int, int], None]:
+    """A ``progress(source, stage, done, total)`` callback that keeps one bar per recording and stage."""
+    tasks: dict[tuple[str, str], TaskID] = {}
+
+    def callback(source: str, stage: str, done: int, total: int) -> None:
+        key = (source, stage)
+        if key not in tasks:
+            tasks[key] = bars.add_task(f"{Path(source).name} {stage}", total=total)
+        bars.update(tasks[key], completed=done, total=total)
+
+    return callback
+
+
+def fleet_bar(bars: Progress, recordings: int) -> tuple[Callable[[str, str, int, int], None], Callable[[Any], None]]:
+    """(progress, done) callbacks for one bar over a batch run on a cluster: recordings done of all, and
+    the BEV keyframes per second rasterised across every worker (the samples/s of an ingest)."""
+    task = bars.add_task("recordings", total=recordings)
+    rows: dict[str, int] = {}
+    t0 = time.monotonic()
+    ended = 0
+
+    def show() -> None:
+        rate = sum(rows.values()) / max(time.monotonic() - t0, 1e-6)
+        bars.update(task, completed=ended, description=f"recordings ({rate:.0f} keyframes/s)")
+
+    def progress(source: str, stage: str, done: int, total: int) -> None:
+        if stage == "bev":
+            rows[source] = done
+            show()
+
+    def done(_: Any) -> None:
+        nonlocal ended
+        ended += 1
+        show()
+
+    return progress, done

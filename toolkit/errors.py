@@ -62,3 +62,7 @@ def read_text(path, what: str, error: type[TopotrajError] = InputFormatError) ->
         return read_bytes(path, what, error).decode("utf-8-sig")
     except UnicodeDecodeError as e:
         raise error(f"{path} is not text (byte {e.start} is not UTF-8); pass {what}") from None
+
+
+class StorageError(StoreError):
+    """Object storage cannot be used: an unreachable endpoint, a missing bucket, refused credentials."""

@@ -7,12 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import multiprocessing as mp
-import os
-import queue as queue_mod
-import threading
-import time
-from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, wait
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, cast
@@ -21,6 +16,7 @@ import numpy as np
 import zarr
 
 from .bev import quantize, rasterize
+from .engine.base import Engine, Job, JobLost
 from .errors import SourceError, StoreError, TopotrajError
 from .grid import PAPER_GRID, BevGrid
 from .labels.keyframes import select_keyframes
@@ -30,13 +26,16 @@ from .maps.io import load_map, map_attrs  # noqa: F401  (load_map: also part of 
 from .maps.topomap import TopoMap
 from .progress import Progress
 from .shards import layout
+from .shards.remote import parse_location
 from .shards.store import (
     array_for_write,
     begin_store,
     create_array,
     discard_partial,
     finish_store,
+    has_metadata,
     is_complete,
+    open_group,
     partial_path,
     recover_store,
     store_lock,
@@ -64,7 +63,7 @@ class IngestOptions:
 @dataclass
 class IngestResult:
     source: str
-    store: Path
+    store: Any  # Path, or a RemotePath for a store on object storage
     samples: int
     skipped: bool
     stats: dict
@@ -180,13 +179,13 @@ def _resume_key(source_path: Path, options: IngestOptions, topomap: TopoMap | No
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-def _partial_attrs(part: Path) -> dict[str, Any]:
+def _partial_attrs(part: Any) -> dict[str, Any]:
     """The attributes of the partial store ``part`` (JSON written by ingest or label); {} when it is
     missing or unreadable."""
-    if not (part / "zarr.json").is_file():
+    if not has_metadata(part):
         return {}
     try:
-        return dict(zarr.open_group(str(part), mode="r").attrs)
+        return dict(open_group(part, mode="r").attrs)
     except Exception:
         return {}
 
@@ -198,20 +197,20 @@ def _resume_info(attrs: dict[str, Any]) -> dict[str, Any]:
     return resume if isinstance(resume, dict) else {}
 
 
-def _open_resumable(final: Path, key: str):
+def _open_resumable(final: Any, key: str):
     """(group, BEV rows already written) of a partial store started with the same ``key``, or None."""
     part = partial_path(final)
     resume = _resume_info(_partial_attrs(part))
     if resume.get("key") != key:
         return None
     try:
-        g = zarr.open_group(str(part), mode="r+")
+        g = open_group(part, mode="r+")
     except Exception:
         return None
     return g, int(resume.get("bev_done", 0))
 
 
-def _settle_partial(final: Path) -> int:
+def _settle_partial(final: Any) -> int:
     """After an ingest into ``final`` failed or was interrupted: keep its partial store when a rerun can
     use it (BEV rows to resume from, or a finished store whose rename was cut off), else remove it.
     Returns the BEV rows kept (0: nothing was kept)."""
@@ -259,7 +258,7 @@ def write_bev(group, rec, scan_index: np.ndarray, start: int, options: IngestOpt
 
 def ingest_recording(
     source_path: Path | str,
-    out_dir: Path | str,
+    out_dir: Any,
     topomap: TopoMap | None = None,
     options: IngestOptions | None = None,
     progress: Progress | None = None,
@@ -278,7 +277,7 @@ def ingest_recording(
     source_path = Path(source_path)
     rec = open_recording(source_path, options.source_options)
     name = name or rec.info.name
-    final = store_path(out_dir, name)
+    final = store_path(parse_location(out_dir), name)
     with store_lock(final):  # two ingests into one -o: the second stops at once
         recover_store(final)
         if is_complete(final) and not options.overwrite:
@@ -333,9 +332,8 @@ def ingest_recording(
         return IngestResult(str(source_path), final, int(stats.get("samples", 0)), False, stats)
 
 
-def _count(path: Path) -> int:
-
-    g = zarr.open_group(str(path), mode="r")
+def _count(path: Any) -> int:
+    g = open_group(path, mode="r")
     return int(cast(zarr.Array, g["t_ns"]).shape[0]) if "t_ns" in g else 0
 
 
@@ -386,80 +384,33 @@ def _ingest_one(source, out_dir, topomap, options, sink) -> IngestResult | Inges
         return IngestFailure(str(source), str(e))
 
 
-PARENT_POLL_S = 0.2
-"""How often a worker checks that the batch that started it is still alive."""
+INGEST_BASE_BYTES = 320 * 1024**2
+"""Memory one ingest needs whatever the recording's length: the imports (~110 MB), one 64-keyframe BEV block
+being rasterised and one being written (2 × 23 MB), scan buffers and headroom (docs/benchmarks.md, Ingest memory:
+peaks of 150–184 MB for 1–20 km drives)."""
 
-_worker_events: Any = None
-"""In a worker process: the queue its progress events go to (set by :func:`_worker_init`)."""
-
-
-def _exit_with_parent(parent_pid: int) -> None:
-    """End this worker as soon as ``parent_pid`` is no longer its parent: the batch was killed (even by
-    SIGKILL, which runs no handler), and an orphan must not go on writing. Its store stays a partial
-    that the next run resumes or discards, as after any kill."""
-    while os.getppid() == parent_pid:
-        time.sleep(PARENT_POLL_S)
-    os._exit(1)
+INGEST_BYTES_PER_SCAN = 4 * 1024
+"""What an ingest's memory grows by per scan (frame) of the recording: pose track, scan index and per-sample
+geometry; measured ~1.5 MB per km (~1.3 KB per 10 Hz frame, docs/benchmarks.md), taken at 3× for headroom."""
 
 
-def _worker_init(parent_pid: int, events: Any) -> None:
-    """Process-pool initializer: keep the progress queue and watch the parent from a daemon thread."""
-    global _worker_events
-    _worker_events = events
-    threading.Thread(target=_exit_with_parent, args=(parent_pid,), name="parent-watch", daemon=True).start()
+def job_memory_bytes(scans: int) -> int:
+    """Memory to reserve for ingesting a recording of ``scans`` scans (frames): base + scans × per scan."""
+    return INGEST_BASE_BYTES + max(int(scans), 0) * INGEST_BYTES_PER_SCAN
 
 
-def _ingest_worker(args) -> IngestResult | IngestFailure:
-    """Process-pool entry point: progress events go through the queue :func:`_worker_init` kept."""
-    source, out_dir, topomap, options = args
-    return _ingest_one(source, out_dir, topomap, options, lambda *event: _worker_events.put(event))
-
-
-def _stop_workers(pool: ProcessPoolExecutor) -> None:
-    """Cancel the recordings not started and end the running workers now (an interrupted batch must not
-    wait for them); what they wrote stays a partial store that the next run resumes or discards."""
-    procs = list((getattr(pool, "_processes", None) or {}).values())  # no public API before Python 3.14
-    for p in procs:
-        p.terminate()
-    for p in procs:
-        p.join()
-    pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _ingest_in_workers(
-    jobs: list[tuple[Path, TopoMap | None]],
-    out_dir: Path,
-    options: IngestOptions,
-    workers: int,
-    progress: Callable[[str, str, int, int], None] | None,
-) -> list[IngestResult | IngestFailure]:
-    """:func:`_ingest_one` of each (source, map) in ``workers`` spawned processes, results in order. An
-    exception here (Ctrl-C) ends the workers before it propagates; a killed parent ends them too."""
-    ctx = mp.get_context("spawn")  # no inherited zarr/thread state in the workers
-    events = ctx.Queue()
-
-    def drain() -> None:
-        while True:
-            try:
-                event = events.get_nowait()
-            except queue_mod.Empty:
-                return
-            if progress is not None:
-                progress(*event)
-
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(), events))
+def _scan_count(source: Path, options: IngestOptions) -> int:
+    """Scans (or pose frames, without a LiDAR) of a recording; 0 where it cannot be told cheaply."""
     try:
-        futures = [pool.submit(_ingest_worker, (s, out_dir, m, options)) for s, m in jobs]
-        pending = set(futures)
-        while pending:
-            _, pending = wait(pending, timeout=0.2)
-            drain()
-        results = [f.result() for f in futures]
-    except BaseException:
-        _stop_workers(pool)
-        raise
-    pool.shutdown(wait=True)
-    return results
+        rec = open_recording(source, options.source_options)
+        return len(rec.scan_times_ns()) if rec.has_lidar and options.lidar else len(rec.pose_track())
+    except Exception:  # sizing only: the ingest itself reports what is wrong with the recording
+        return 0
+
+
+def _ingest_job(source, out_dir, topomap, options, sink) -> IngestResult | IngestFailure:
+    """Engine job: :func:`_ingest_one` (top level, so process and Ray workers can unpickle it)."""
+    return _ingest_one(source, out_dir, topomap, options, sink)
 
 
 def ingest_many(
@@ -469,19 +420,45 @@ def ingest_many(
     options: IngestOptions,
     workers: int = 1,
     progress: Callable[[str, str, int, int], None] | None = None,
+    engine: Engine | None = None,
+    done: Callable[[IngestResult | IngestFailure], None] | None = None,
 ) -> list[IngestResult | IngestFailure]:
-    """Ingest recordings, ``workers`` at a time in separate processes; one result per source, in order.
+    """Ingest recordings on ``engine`` (default: ``workers`` processes of this machine, in this process
+    when 1); one result per source, in order.
 
     ``maps`` holds one map per source (or None for unlabelled ingest). A recording that cannot be
-    opened, takes the store name of an earlier one or fails becomes an :class:`IngestFailure` and the
-    others go on. ``progress(source, stage, done, total)`` is called in this process as workers
-    advance. Interrupting or killing this process ends its workers.
+    opened, takes the store name of an earlier one, fails, or is lost by the engine becomes an
+    :class:`IngestFailure` and the others go on. ``progress(source, stage, done, total)`` is called in
+    this process as workers advance, ``done(result)`` as each recording ends. Interrupting or killing
+    this process ends its workers.
     """
+    from .engine.process import ProcessEngine
+
+    engine = engine or ProcessEngine(workers)
     checked = _check_sources(sources, options)
     todo = [i for i, r in enumerate(checked) if r is None]
-    if workers <= 1 or len(todo) <= 1:
-        done = [_ingest_one(sources[i], out_dir, maps[i], options, progress) for i in todo]
-    else:
-        done = _ingest_in_workers([(sources[i], maps[i]) for i in todo], out_dir, options, workers, progress)
-    ingested = dict(zip(todo, done))
+    sized = engine.name == "ray"  # only Ray schedules by memory; sizing opens each recording once more
+    jobs = [
+        Job(
+            _ingest_job,
+            (sources[i], out_dir, maps[i], options),
+            label=str(sources[i]),
+            memory_bytes=job_memory_bytes(_scan_count(sources[i], options)) if sized else None,
+        )
+        for i in todo
+    ]
+
+    def finished(_: int, result: Any) -> None:
+        if done is not None:
+            done(_as_outcome(result))
+
+    outcomes = [_as_outcome(r) for r in engine.run(jobs, progress, finished)]
+    ingested = dict(zip(todo, outcomes))
     return [ingested[i] if r is None else r for i, r in enumerate(checked)]
+
+
+def _as_outcome(result: Any) -> IngestResult | IngestFailure:
+    """An engine's result as an ingest outcome (a job the engine lost becomes a failure)."""
+    if isinstance(result, JobLost):
+        return IngestFailure(result.label, f"{result.label}: {result.message}")
+    return result

@@ -23,8 +23,13 @@ from zarr.codecs import BloscCodec, Crc32cCodec
 from zarr.core.array_spec import ArrayConfig
 
 from ..errors import StoreError, reason
+from . import remote
 from .layout import PARTIAL_SUFFIX, SCHEMA_NAME, SCHEMA_VERSION, STORE_SUFFIX, ArraySpec, chunking
+from .remote import RemotePath, is_remote
 from .verify import INTEGRITY, layout_problems, missing_chunks
+
+Location = Path | RemotePath
+"""Where a store lives: a local folder, or a prefix on object storage (:mod:`.remote`)."""
 
 LOCK_SUFFIX = ".lock"
 
@@ -44,20 +49,41 @@ def compressors(dtype: str) -> tuple[BloscCodec, Crc32cCodec]:
     return compressor(dtype), Crc32cCodec()
 
 
-def store_path(out_dir: Path | str, name: str) -> Path:
+def store_path(out_dir: Path | str | RemotePath, name: str) -> Any:
+    if isinstance(out_dir, RemotePath):
+        return out_dir / f"{name}{STORE_SUFFIX}"
     return Path(out_dir) / f"{name}{STORE_SUFFIX}"
 
 
-def partial_path(final: Path) -> Path:
+def partial_path(final: Any) -> Any:
+    """Where the store ``final`` is built: ``<name>.zarr.partial`` beside it; a remote store is built in
+    place (object storage has no rename; its completion marker alone makes it complete)."""
+    if is_remote(final):
+        return final
     return final.with_name(final.name[: -len(STORE_SUFFIX)] + PARTIAL_SUFFIX)
 
 
-def is_complete(path: Path) -> bool:
+def open_group(path: Any, mode: str = "r") -> zarr.Group:
+    """The zarr group of a local or remote store (``mode`` as zarr's: r, r+, w)."""
+    if is_remote(path):
+        store = remote.zarr_store(path, read_only=mode == "r")
+        return zarr.open_group(store=store, mode=mode, **({"zarr_format": 3} if mode == "w" else {}))  # type: ignore[arg-type]
+    return zarr.open_group(str(path), mode=mode, **({"zarr_format": 3} if mode == "w" else {}))  # type: ignore[arg-type]
+
+
+def has_metadata(path: Any) -> bool:
+    """True when ``path`` holds a root ``zarr.json``."""
+    if is_remote(path):
+        return remote.exists(path, "zarr.json")
+    return (Path(path) / "zarr.json").is_file()
+
+
+def is_complete(path: Any) -> bool:
     """True when ``path`` is a finished store (final name and completion marker)."""
-    if not path.name.endswith(STORE_SUFFIX) or not (path / "zarr.json").is_file():
+    if not path.name.endswith(STORE_SUFFIX) or not has_metadata(path):
         return False
     try:
-        return bool(zarr.open_group(str(path), mode="r").attrs.get("complete", False))
+        return bool(open_group(path, mode="r").attrs.get("complete", False))
     except Exception:
         return False
 
@@ -95,8 +121,17 @@ def write_arrays(group: zarr.Group, specs: dict[str, ArraySpec], arrays: dict[st
             arr[...] = np.asarray(data, dtype=spec.dtype)
 
 
-def begin_store(final: Path, overwrite: bool = False) -> zarr.Group:
-    """Open a fresh partial store for ``final`` (a stale partial of an earlier run is discarded)."""
+def begin_store(final: Any, overwrite: bool = False) -> zarr.Group:
+    """Open a fresh partial store for ``final`` (a stale partial of an earlier run is discarded).
+
+    Remote: the objects under ``final`` are deleted (its ``zarr.json`` first, so an overwritten store
+    stops looking complete at once) and the store is written in place.
+    """
+    if is_remote(final):
+        if not overwrite and is_complete(final):
+            raise StoreError(f"{final} already exists and is complete; pass --overwrite to rebuild it")
+        remote.delete_tree(final, first="zarr.json")
+        return open_group(final, mode="w")
     final = Path(final)
     recover_store(final)
     if final.exists() and not overwrite and is_complete(final):
@@ -112,19 +147,20 @@ def _trash_path(final: Path) -> Path:
     return final.with_name(f".{final.name}.old-{os.getpid()}-{time.time_ns()}")
 
 
-def finish_store(group: zarr.Group, final: Path, attrs: dict) -> Path:
+def finish_store(group: zarr.Group, final: Any, attrs: dict) -> Any:
     """Write the attributes with the completion marker and move the partial store into place.
 
     A kill between the two renames leaves no ``final`` but a complete partial: :func:`recover_store`
     (run by every open) finishes the swap.
     """
-    final = Path(final)
     marker: dict[str, Any] = {
         "schema": {"name": SCHEMA_NAME, "version": SCHEMA_VERSION},
         "integrity": INTEGRITY,
         "complete": True,
     }
-    group.attrs.update({**attrs, **marker})
+    group.attrs.update({**attrs, **marker})  # remote: this PUT of zarr.json is the completion marker
+    if is_remote(final):
+        return final
     part = partial_path(final)
     if final.exists():
         trash = _trash_path(final)
@@ -136,25 +172,32 @@ def finish_store(group: zarr.Group, final: Path, attrs: dict) -> Path:
     return final
 
 
-def _partial_is_finished(part: Path) -> bool:
+def _partial_is_finished(part: Any) -> bool:
     """True when ``part`` got its completion marker (finish_store ran up to the renames)."""
     try:
-        return bool(zarr.open_group(str(part), mode="r").attrs.get("complete", False))
+        return bool(open_group(part, mode="r").attrs.get("complete", False))
     except Exception:
         return False
 
 
-def discard_partial(final: Path) -> None:
+def discard_partial(final: Any) -> None:
     """Remove the partial store of ``final`` that a failed or interrupted write left, unless it is
     finished (then :func:`recover_store` completes the swap instead)."""
+    if is_remote(final):
+        if not _partial_is_finished(final):
+            remote.delete_tree(final, first="zarr.json")
+        return
     part = partial_path(Path(final))
     if part.exists() and not _partial_is_finished(part):
         shutil.rmtree(part, ignore_errors=True)
 
 
-def recover_store(final: Path) -> str | None:
+def recover_store(final: Any) -> str | None:
     """Finish a swap that a kill interrupted: when ``final`` is missing and its partial is complete,
-    rename the partial into place and drop old versions left aside. Returns a note, or None."""
+    rename the partial into place and drop old versions left aside. Returns a note, or None (always
+    for a remote store: it is written in place, there is no swap)."""
+    if is_remote(final):
+        return None
     final = Path(final)
     if not final.name.endswith(STORE_SUFFIX):
         return None
@@ -176,10 +219,15 @@ def _same_file(f: Any, path: Path) -> bool:
 
 
 @contextmanager
-def store_lock(final: Path) -> Iterator[Path]:
+def store_lock(final: Any) -> Iterator[Any]:
     """Hold an exclusive lock on the store ``final`` while it is written (``fcntl.flock`` of the file
     ``<name>.zarr.lock`` beside it, removed on exit); a second writer gets a :class:`StoreError` at
-    once. The kernel releases the lock of a killed process; its file is reused by the next run."""
+    once. The kernel releases the lock of a killed process; its file is reused by the next run.
+    A remote store's lock is a lease object (:func:`.remote.store_lease`)."""
+    if is_remote(final):
+        with remote.store_lease(final) as lease:
+            yield lease
+        return
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
     lock = final.with_name(final.name + LOCK_SUFFIX)
@@ -232,14 +280,14 @@ def clone_store_for_rewrite(src: Path, keep: Iterable[str]) -> zarr.Group:
     return group
 
 
-def describe_partial(part: Path) -> str:
+def describe_partial(part: Any) -> str:
     """One line on an unfinished ``<name>.zarr.partial``: what left it and what to run or delete."""
     part = Path(part)
     final = part.with_name(part.name[: -len(PARTIAL_SUFFIX)] + STORE_SUFFIX)
     if _partial_is_finished(part):
         return f"{part} is a finished store whose final rename was interrupted; topotraj inspect {final} completes it"
     try:
-        resume = zarr.open_group(str(part), mode="r").attrs.get("resume")
+        resume = open_group(part, mode="r").attrs.get("resume")
     except Exception:
         resume = None
     if isinstance(resume, dict) and resume.get("key"):
@@ -269,8 +317,9 @@ class CheckedArray:
     """A zarr array whose reads fail with a one-line :class:`StoreError`: a chunk that does not decode
     (checksum, decompression) or, in stores that write every chunk, a chunk file that is missing."""
 
-    def __init__(self, store: Path, name: str, arr: zarr.Array, all_chunks: bool):
+    def __init__(self, store: Any, name: str, arr: zarr.Array, all_chunks: bool):
         self._store, self._name, self._arr, self._all_chunks = store, name, arr, all_chunks
+        self._present: set[str] | None = None  # remote: the chunk keys, listed once (a complete store never changes)
 
     def __getattr__(self, attr: str) -> Any:
         return getattr(self._arr, attr)
@@ -287,7 +336,9 @@ class CheckedArray:
         if self._all_chunks:
             rows = _rows(key, int(self._arr.shape[0])) if self._arr.ndim else None
             if rows is None or len(rows):
-                missing = missing_chunks(self._store / self._name, self._arr, rows)
+                if is_remote(self._store) and self._present is None:
+                    self._present = remote.list_keys(self._store / self._name)
+                missing = missing_chunks(self._store / self._name, self._arr, rows, self._present)
                 if missing:
                     raise _unreadable(self._store, self._name, f"chunk file {missing[0]} is missing")
         try:
@@ -305,15 +356,15 @@ class ShardStore:
     metadata, arrays of the wrong dtype or shape, corrupt or missing chunks), with what to run.
     """
 
-    def __init__(self, path: Path | str):
-        self.path = Path(path)
+    def __init__(self, path: Path | str | RemotePath):
+        self.path: Any = remote.parse_location(path)
         note = recover_store(self.path)
         self.notes = [note] if note else []
         """What opening repaired (a store swap a kill interrupted)."""
-        if not (self.path / "zarr.json").is_file():
+        if not has_metadata(self.path):
             raise StoreError(f"{self.path} is not a topotraj shard store (no zarr.json); run topotraj ingest to make one")
         try:
-            self.group = zarr.open_group(str(self.path), mode="r")
+            self.group = open_group(self.path, mode="r")
             attrs: dict[str, Any] = dict(self.group.attrs)  # JSON; the shard schema says what is there
         except Exception as e:  # JSONDecodeError, metadata errors
             raise _unreadable(self.path, "/ (zarr.json)", e) from None
@@ -366,10 +417,13 @@ class ShardStore:
         return sorted(key for key, node in self.group.members(max_depth=None) if isinstance(node, zarr.Array))
 
 
-def find_stores(path: Path | str) -> list[Path]:
+def find_stores(path: Path | str | RemotePath) -> list[Any]:
     """The complete stores at ``path``: the store itself, or every ``*.zarr`` directly inside it
-    (finishing swaps a kill interrupted, see :func:`recover_store`)."""
-    path = Path(path)
+    (finishing swaps a kill interrupted, see :func:`recover_store`); a remote prefix likewise."""
+    loc = remote.parse_location(path)
+    if isinstance(loc, RemotePath):
+        return _find_remote_stores(loc)
+    path = Path(loc)
     if path.name.endswith(STORE_SUFFIX):
         recover_store(path)
     if path.name.endswith(STORE_SUFFIX) and (path / "zarr.json").is_file():
@@ -381,3 +435,14 @@ def find_stores(path: Path | str) -> list[Path]:
     for part in path.glob(f"*{PARTIAL_SUFFIX}"):
         recover_store(part.with_name(part.name[: -len(PARTIAL_SUFFIX)] + STORE_SUFFIX))
     return sorted(p for p in path.iterdir() if p.name.endswith(STORE_SUFFIX) and (p / "zarr.json").is_file())
+
+
+def _find_remote_stores(path: RemotePath) -> list[RemotePath]:
+    """:func:`find_stores` of a prefix on object storage."""
+    remote.check_bucket(path)
+    if path.name.endswith(STORE_SUFFIX) and remote.exists(path, "zarr.json"):
+        return [path]
+    names = remote.list_children(path)
+    if not names:
+        raise StoreError(f"{path} holds nothing; pass the -o prefix of topotraj ingest")
+    return [path / n for n in names if n.endswith(STORE_SUFFIX) and remote.exists(path / n, "zarr.json")]

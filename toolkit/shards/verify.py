@@ -49,14 +49,21 @@ def expected_chunk_keys(arr: zarr.Array) -> list[str]:
     return keys
 
 
-def missing_chunks(path: Path, arr: zarr.Array, rows: range | None = None) -> list[str]:
+def missing_chunks(path: Any, arr: zarr.Array, rows: range | None = None, present: set[str] | None = None) -> list[str]:
     """Keys of the chunk files of ``arr`` (stored at ``path``) that do not exist; only those holding
-    ``rows`` (first axis) when given."""
+    ``rows`` (first axis) when given. ``present``: the keys that exist, where they were listed already
+    (a remote store: one LIST instead of a request per chunk)."""
     keys = expected_chunk_keys(arr)
     if rows is not None and keys and arr.ndim:
         step = (arr.shards or arr.chunks)[0]
         wanted = {str(i) for i in range(rows.start // step, (max(rows.stop, rows.start + 1) - 1) // step + 1)}
         keys = [k for k in keys if k.split("/")[1] in wanted]
+    if present is None and not isinstance(path, Path):
+        from .remote import list_keys
+
+        present = list_keys(path)
+    if present is not None:
+        return [k for k in keys if k not in present]
     return [k for k in keys if not (path / k).is_file()]
 
 
@@ -124,7 +131,7 @@ def layout_problems(group: zarr.Group, attrs: dict[str, Any]) -> list[str]:
     return problems
 
 
-def _chunk_problems(path: Path, name: str, arr: zarr.Array, all_chunks: bool) -> list[str]:
+def _chunk_problems(path: Any, name: str, arr: zarr.Array, all_chunks: bool) -> list[str]:
     """Missing chunk files and chunks that fail to decode (checksum, decompression) of one array."""
     problems = []
     missing = missing_chunks(path / name, arr)
@@ -174,11 +181,14 @@ def _index_problems(group_arrays: dict[str, zarr.Array]) -> list[str]:
     return problems
 
 
-def verify_store(path: Path | str) -> list[str]:
-    """Every problem of the store at ``path``, one line each (empty: the store is intact)."""
-    path = Path(path)
+def verify_store(path: Any) -> list[str]:
+    """Every problem of the store at ``path`` (local or remote), one line each (empty: the store is intact)."""
+    from .remote import parse_location
+    from .store import open_group
+
+    path = parse_location(path)
     try:
-        group = zarr.open_group(str(path), mode="r")
+        group = open_group(path, mode="r")
         attrs: dict[str, Any] = dict(group.attrs)
     except Exception as e:
         return [f"zarr.json: cannot be read ({reason(e, 200)})"]

@@ -1,0 +1,128 @@
+"""A local, size-bounded read-through cache for remote shard stores (``--cache-dir``).
+
+Reads of a remote store's objects (shard files, ``zarr.json``) go to the cache first; a miss fetches
+the whole object once (a BEV shard file is 64 keyframes, ~3 MB, which a :class:`BlockShuffleSampler`
+reads whole anyway), keeps it under ``<cache_dir>/<bucket>/<key>`` and serves the byte range asked for,
+so a second epoch downloads nothing. Complete stores never change, except by ``ingest --overwrite``:
+each opening compares the store's root ``zarr.json`` with the cached one and drops the store's
+cached objects when it changed. When the cache holds more than its bound, the objects least
+recently used are removed (their access time, kept by touching each file on a hit).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import threading
+from pathlib import Path
+from typing import Any
+
+from zarr.abc.store import ByteRequest, OffsetByteRequest, RangeByteRequest, SuffixByteRequest
+from zarr.core.buffer import Buffer, BufferPrototype
+from zarr.storage import WrapperStore
+
+DEFAULT_CACHE_BYTES = 20 * 1024**3
+"""Default bound of ``--cache-dir`` (``--cache-size`` changes it)."""
+
+STATS = {"hits": 0, "misses": 0, "evicted": 0}
+"""Counts of this process (for tests and the benchmark): cache hits, misses (object downloads), evictions."""
+
+_lock = threading.Lock()
+
+
+def _slice(data: bytes, byte_range: ByteRequest | None) -> bytes:
+    if byte_range is None:
+        return data
+    if isinstance(byte_range, RangeByteRequest):
+        return data[byte_range.start : byte_range.end]
+    if isinstance(byte_range, OffsetByteRequest):
+        return data[byte_range.offset :]
+    if isinstance(byte_range, SuffixByteRequest):
+        return data[-byte_range.suffix :] if byte_range.suffix else b""
+    raise TypeError(f"unknown byte range {byte_range!r}")
+
+
+def _tree_bytes(root: Path) -> list[tuple[float, int, Path]]:
+    """(access time, size, path) of every cached object under ``root``."""
+    out = []
+    for dirpath, _, files in os.walk(root):
+        for f in files:
+            p = Path(dirpath) / f
+            try:
+                st = p.stat()
+            except FileNotFoundError:
+                continue
+            out.append((max(st.st_atime, st.st_mtime), st.st_size, p))
+    return out
+
+
+def evict(root: Path, bound: int) -> int:
+    """Remove least recently used objects under ``root`` until it holds at most 90 % of ``bound``
+    bytes (when it holds more than ``bound``); returns the objects removed."""
+    files = _tree_bytes(root)
+    total = sum(s for _, s, _ in files)
+    if total <= bound:
+        return 0
+    removed = 0
+    for _, size, p in sorted(files):
+        if total <= 0.9 * bound:
+            break
+        p.unlink(missing_ok=True)
+        total -= size
+        removed += 1
+    return removed
+
+
+class CachedStore(WrapperStore):
+    """A read-only zarr store that serves ``store``'s objects from ``cache_dir`` (see the module)."""
+
+    def __init__(self, store: Any, path: Any, cache_dir: str, cache_bytes: int):
+        super().__init__(store)
+        self._root = Path(cache_dir)
+        self._dir = self._root / path.bucket / path.key
+        self._bound = int(cache_bytes or DEFAULT_CACHE_BYTES)
+        self._added = 0
+        self._check_fresh(path)
+
+    def _check_fresh(self, path: Any) -> None:
+        """Drop this store's cached objects when its root ``zarr.json`` is not the cached one."""
+        from . import remote
+
+        cached = self._dir / "zarr.json"
+        if not cached.is_file():
+            return
+        if remote.read_bytes(path, "zarr.json") != cached.read_bytes():
+            shutil.rmtree(self._dir, ignore_errors=True)
+
+    def _file(self, key: str) -> Path:
+        return self._dir / key
+
+    def _keep(self, key: str, data: bytes) -> None:
+        f = self._file(key)
+        f.parent.mkdir(parents=True, exist_ok=True)
+        tmp = f.with_name(f"{f.name}.tmp-{os.getpid()}-{threading.get_ident()}")
+        tmp.write_bytes(data)
+        os.replace(tmp, f)
+        with _lock:
+            self._added += len(data)
+            if self._added > self._bound // 10:  # rescan now and then, not on every object
+                self._added = 0
+                STATS["evicted"] += evict(self._root, self._bound)
+
+    async def get(self, key: str, prototype: BufferPrototype, byte_range: ByteRequest | None = None) -> Buffer | None:
+        f = self._file(key)
+        try:
+            data = f.read_bytes()
+            os.utime(f)  # least-recently-used order for eviction
+            STATS["hits"] += 1
+        except FileNotFoundError:
+            whole = await self._store.get(key, prototype)
+            if whole is None:
+                return None
+            data = whole.to_bytes()
+            STATS["misses"] += 1
+            self._keep(key, data)
+        return prototype.buffer.from_bytes(_slice(data, byte_range))
+
+    async def get_partial_values(self, prototype: BufferPrototype, key_ranges: Any) -> list[Buffer | None]:
+        return [await self.get(k, prototype, r) for k, r in key_ranges]
