@@ -26,6 +26,7 @@ from topotraj.toolkit.shards.store import ShardStore
 
 from ._common import console, fail, user_errors
 from .progress import make_progress
+from .storage import cache_dir_flag, cache_size_flag, location, storage_option_flag
 
 if TYPE_CHECKING:  # torch is imported by the commands that need it, not by every topotraj start
     from topotraj.models.predictor import NamedPredictor
@@ -99,7 +100,9 @@ def eval_command(
         "--model",
         help=f"Predictor: {' | '.join(NONLEARNED)}, or a run folder / checkpoint of topotraj train. Repeat to compare several.",
     ),
-    data: Path = typer.Option(..., "--data", help="A store or the output folder of topotraj ingest."),
+    data_text: str = typer.Option(
+        ..., "--data", help="A store or the output folder of topotraj ingest (also s3://bucket/prefix)."
+    ),
     split: Optional[List[str]] = typer.Option(
         None, "--split", help="Only these recordings (store names); repeatable or comma-separated."
     ),
@@ -142,9 +145,14 @@ def eval_command(
     ),
     device: str = typer.Option("cpu", "--device", help="For trained models: cpu | cuda."),
     batch_size: int = typer.Option(64, "--batch-size", min=1, help="For trained models: samples per inference batch."),
+    storage_options: Optional[List[str]] = storage_option_flag(),
+    cache_dir: Optional[Path] = cache_dir_flag(),
+    cache_size: float = cache_size_flag(),
 ) -> None:
     """Evaluate predictors on labelled stores and print a table per recording and overall."""
     from topotraj.models.predictor import open_predictor
+
+    data = location(data_text, storage_options, cache_dir, cache_size)
 
     if metric not in ("paper", "aligned"):
         fail(f"--metric must be paper or aligned (got {metric!r})")

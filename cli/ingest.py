@@ -21,6 +21,7 @@ from topotraj.toolkit.sources import SourceOptions
 
 from ._common import console, err_console, fail, finite, positive, user_errors
 from .progress import fleet_bar, make_progress, recording_bars, stage_bars
+from .storage import location, storage_option_flag
 
 
 def _label_params(spacing: float, include_current: bool) -> LabelParams:
@@ -29,10 +30,13 @@ def _label_params(spacing: float, include_current: bool) -> LabelParams:
 
 @user_errors
 def ingest_command(
-    sources: List[Path] = typer.Argument(
-        ..., help="Recordings: KITTI raw drive folders, reference keyframe CSVs, .mcap, .bag, ROS2 bag folders."
+    sources: List[str] = typer.Argument(
+        ...,
+        help="Recordings: KITTI raw drive folders, reference keyframe CSVs, .mcap, .bag, ROS2 bag folders (also s3://.../x.mcap).",
     ),
-    out: Path = typer.Option(..., "-o", "--out", help="Output folder; one <recording>.zarr store per recording."),
+    out: str = typer.Option(
+        ..., "-o", "--out", help="Output folder or s3://bucket/prefix; one <recording>.zarr store per recording."
+    ),
     map_paths: Optional[List[Path]] = typer.Option(
         None,
         "--map",
@@ -82,12 +86,15 @@ def ingest_command(
         "--ray-address",
         help="--engine ray: auto (the cluster of this machine) or ray://HOST:PORT; absent: a local Ray for this run.",
     ),
+    storage_options: Optional[List[str]] = storage_option_flag(),
     crs: Optional[str] = typer.Option(
         None, "--crs", help="Projected CRS for the poses, e.g. EPSG:32632 (default: the UTM zone of the data)."
     ),
 ) -> None:
     """Turn recordings into labelled shard stores (zarr v3)."""
     crs = resolve_crs(crs) if crs else None
+    out_loc = location(out, storage_options)
+    recordings = [location(s, storage_options) for s in sources]
     map_paths = map_paths or []
     if len(map_paths) not in (0, 1, len(sources)):
         fail(
@@ -117,7 +124,7 @@ def ingest_command(
             progress, done = fleet_bar(bars, len(sources))
         else:
             progress, done = recording_bars(bars), None
-        outcomes = ingest_many(list(sources), out, maps, options, workers, progress, engine=runner, done=done)
+        outcomes = ingest_many(recordings, out_loc, maps, options, workers, progress, engine=runner, done=done)
     results = [r for r in outcomes if isinstance(r, IngestResult)]
     failures = [r for r in outcomes if isinstance(r, IngestFailure)]
     for f in failures:
@@ -136,18 +143,28 @@ def ingest_command(
             str(r.samples),
             "yes" if s.get("bev") else "",
             f"{s['route_distance_median_m']:.2f}" if "route_distance_median_m" in s else "",
-            "skipped: complete (use --overwrite)"
-            if r.skipped
-            else (f"{s['route_far_matches']} route matches > 5 m" if s.get("route_far_matches") else ""),
+            _note(r),
         )
     console.print(table)
     if failures:
         fail(f"{len(failures)} of {len(sources)} recording(s) failed (listed above); {len(results)} ingested into {out}")
 
 
+def _note(r: IngestResult) -> str:
+    """The summary's note on one recording: skipped, resumed, far route matches."""
+    if r.skipped:
+        return "skipped: complete (use --overwrite)"
+    s, notes = r.stats, []
+    if "resumed_at_keyframe" in s:
+        notes.append(f"resumed at keyframe {s['resumed_at_keyframe']}")
+    if s.get("route_far_matches"):
+        notes.append(f"{s['route_far_matches']} route matches > 5 m")
+    return "; ".join(notes)
+
+
 @user_errors
 def label_command(
-    data: Path = typer.Argument(..., help="A store or the output folder of topotraj ingest."),
+    data: str = typer.Argument(..., help="A store or the output folder of topotraj ingest (or s3://bucket/prefix)."),
     map_path: Path = typer.Option(..., "--map", help="Topometric map to (re)label against."),
     keyframe_spacing: Optional[float] = typer.Option(
         None, "--keyframe-spacing", callback=positive, help="New keyframe spacing in metres (only for stores without LiDAR BEV)."
@@ -155,10 +172,11 @@ def label_command(
     include_current: Optional[bool] = typer.Option(
         None, "--include-current/--exclude-current", help="Ground truth starts at the current keyframe or the next one."
     ),
+    storage_options: Optional[List[str]] = storage_option_flag(),
 ) -> None:
     """Recompute the labels of existing stores from their stored poses (the recordings are not read)."""
     topomap = load_map(map_path)
-    stores = find_stores(data)
+    stores = find_stores(location(data, storage_options))
     if not stores:
         fail(f"{data} holds no shard stores (*.zarr); run topotraj ingest first")
     for path in stores:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Optional
+from typing import List, Optional
 
 import numpy as np
 import typer
@@ -15,11 +15,13 @@ from topotraj.schemas import errors as schema_errors
 from topotraj.toolkit.errors import StoreError
 from topotraj.toolkit.maps._common import parse_json
 from topotraj.toolkit.shards.layout import PARTIAL_SUFFIX
+from topotraj.toolkit.shards.remote import RemotePath
 from topotraj.toolkit.shards.store import ShardStore, describe_partial, find_stores
 from topotraj.toolkit.shards.verify import has_checksums, verify_store
 from topotraj.toolkit.sources import SourceOptions, open_recording
 
 from ._common import console, err_console, fail, user_errors
+from .storage import location, storage_option_flag
 
 
 def _span(t_ns: np.ndarray) -> str:
@@ -216,7 +218,9 @@ def write_preview(store_path: Path, out: Path, count: int) -> Path:
 
 @user_errors
 def inspect_command(
-    path: Path = typer.Argument(..., help="A shard store (or a folder of them), a map file or a recording."),
+    path_text: str = typer.Argument(
+        ..., metavar="PATH", help="A shard store (or a folder of them, also s3://bucket/prefix), a map file or a recording."
+    ),
     preview: Optional[Path] = typer.Option(
         None, "--preview", help="Stores: write a PNG of a few samples (BEV, route blue, ground truth red, past grey)."
     ),
@@ -224,8 +228,24 @@ def inspect_command(
     verify: bool = typer.Option(
         False, "--verify", help="Stores: read every chunk of every array and check checksums, shapes, dtypes and attributes."
     ),
+    storage_options: Optional[List[str]] = storage_option_flag(),
 ) -> None:
     """Summarise a store, a map or a recording and validate it against its schema."""
+    path = location(path_text, storage_options)
+    if isinstance(path, RemotePath):
+        ok = True
+        for p in find_stores(path):
+            try:
+                ok &= inspect_store(p)
+            except StoreError as e:  # e.g. an unfinished store: says to rerun its ingest
+                err_console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False, soft_wrap=True)
+                ok = False
+                continue
+            if verify:
+                ok &= verify_problems(p)
+        if not ok:
+            raise typer.Exit(1)
+        return
     if not path.exists():
         fail(f"{path} does not exist")
     ok = True

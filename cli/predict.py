@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Optional
+from typing import TYPE_CHECKING, Any, List, Optional
 
 import typer
 
@@ -13,11 +13,13 @@ from topotraj.toolkit.ingest import IngestOptions, ingest_recording
 from topotraj.toolkit.maps.io import load_map
 from topotraj.toolkit.predict import FORMATS, header, open_sink, predict_store
 from topotraj.toolkit.shards.layout import STORE_SUFFIX
-from topotraj.toolkit.shards.store import ShardStore
+from topotraj.toolkit.shards.remote import RemotePath
+from topotraj.toolkit.shards.store import ShardStore, has_metadata
 from topotraj.toolkit.sources import SourceOptions
 
 from ._common import console, fail, user_errors
 from .progress import make_progress, stage_bars
+from .storage import location, storage_option_flag
 
 if TYPE_CHECKING:  # torch is imported by the commands that need it, not by every topotraj start
     from topotraj.models.predictor import NamedPredictor
@@ -25,8 +27,10 @@ if TYPE_CHECKING:  # torch is imported by the commands that need it, not by ever
 
 @user_errors
 def predict_command(
-    source: Path = typer.Argument(
-        ..., help="A recording ingest reads (KITTI raw drive, .mcap, .bag, ROS2 bag folder) or a store (*.zarr)."
+    source_text: str = typer.Argument(
+        ...,
+        metavar="SOURCE",
+        help="A recording ingest reads (KITTI raw drive, .mcap, .bag, ROS2 bag folder) or a store (*.zarr, also s3://...).",
     ),
     model: str = typer.Option(..., "--model", help=f"A run folder / checkpoint of topotraj train, or {' | '.join(NONLEARNED)}."),
     map_path: Optional[Path] = typer.Option(
@@ -44,18 +48,21 @@ def predict_command(
     pose_topic: Optional[str] = typer.Option(None, "--pose-topic", help="MCAP/bag: NavSatFix, Odometry or /tf topic for poses."),
     device: str = typer.Option("cpu", "--device", help="For trained models: cpu | cuda."),
     batch_size: int = typer.Option(64, "--batch-size", min=1, help="Keyframes per inference batch."),
+    storage_options: Optional[List[str]] = storage_option_flag(),
 ) -> None:
     """Predict the path ahead at every keyframe, also the last ones that have no future yet."""
     from topotraj.models.predictor import open_predictor
+
+    source = location(source_text, storage_options)
 
     if out.suffix not in FORMATS:
         fail(f"-o {out}: predictions are written as {', '.join(FORMATS)}; pick one of these suffixes")
     if with_lidar and export_mcap is None:
         fail("--with-lidar adds scans to the MCAP export; pass --export-mcap FILE too")
-    if not source.exists():
+    if not isinstance(source, RemotePath) and not source.exists():
         fail(f"{source} does not exist; pass a recording or a store (*.zarr)")
     predictor = open_predictor(model, device, batch_size)
-    is_store = source.name.endswith(STORE_SUFFIX) and (source / "zarr.json").is_file()
+    is_store = source.name.endswith(STORE_SUFFIX) and has_metadata(source)
     if map_path is None:
         map_path = _store_map(source) if is_store else None
         if map_path is None:
@@ -101,13 +108,13 @@ def predict_command(
         console.print(f"MCAP for Foxglove: {export_mcap}")
 
 
-def _store_map(store: Path) -> Path | None:
+def _store_map(store: Any) -> Path | None:
     attrs = ShardStore(store).attrs.get("map") or {}
     path = Path(attrs.get("path", "")) if attrs.get("path") else None
     return path if path is not None and path.exists() else None
 
 
-def _ingest(source: Path, work: Path, predictor: NamedPredictor, source_options: SourceOptions) -> ShardStore:
+def _ingest(source: Any, work: Path, predictor: NamedPredictor, source_options: SourceOptions) -> ShardStore:
     """Ingest ``source`` (BEV, no labels) on the model's grid and keyframe spacing."""
     options = IngestOptions(source_options=source_options)
     if predictor.learned is not None:

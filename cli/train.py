@@ -12,6 +12,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextC
 from topotraj.models.config import MODEL_NAMES, PROFILES, load_config
 
 from ._common import console, err_console, user_errors
+from .storage import cache_dir_flag, cache_size_flag, location, storage_option_flag
 
 if TYPE_CHECKING:  # torch is imported by the commands that need it, not by every topotraj start
     from topotraj.models.training.run import TrainRequest, TrainResult
@@ -19,10 +20,12 @@ if TYPE_CHECKING:  # torch is imported by the commands that need it, not by ever
 
 @user_errors
 def train_command(
-    data: List[Path] = typer.Option(..., "--data", help="Training stores or folders of stores (repeatable)."),
+    data: List[str] = typer.Option(
+        ..., "--data", help="Training stores or folders of stores, also s3://bucket/prefix (repeatable)."
+    ),
     out: Path = typer.Option(..., "--out", help="Run folder: config, run.json, log.csv, checkpoints/."),
-    val: Optional[List[Path]] = typer.Option(
-        None, "--val", help="Validation stores or folders (repeatable); best.pt tracks their FDE."
+    val: Optional[List[str]] = typer.Option(
+        None, "--val", help="Validation stores or folders (repeatable, also s3://...); best.pt tracks their FDE."
     ),
     config: str = typer.Option("lite", "--config", help=f"A shipped profile ({' | '.join(PROFILES)}) or a TOML file."),
     model: Optional[str] = typer.Option(
@@ -38,6 +41,9 @@ def train_command(
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from checkpoints/last.pt."),
     overrides: Optional[List[str]] = typer.Option(None, "--set", help="Override a config value: section.key=value (repeatable)."),
     device: str = typer.Option("cpu", "--device", help="cpu | cuda (| cuda:N)."),
+    storage_options: Optional[List[str]] = storage_option_flag(),
+    cache_dir: Optional[Path] = cache_dir_flag(),
+    cache_size: float = cache_size_flag(),
 ) -> None:
     """Train a model on labelled LiDAR stores; every epoch writes checkpoints/last.pt (and best.pt)."""
     from topotraj.models.training.run import TrainRequest
@@ -50,7 +56,9 @@ def train_command(
     if seed is not None:
         sets.append(f"train.seed={seed}")
     cfg = load_config(config, sets)
-    req = TrainRequest(data=list(data), out=out, cfg=cfg, val=list(val or []), resume=resume, device=device, until_epoch=until)
+    data_locs = [location(d, storage_options, cache_dir, cache_size) for d in data]
+    val_locs = [location(v, storage_options, cache_dir, cache_size) for v in val or []]
+    req = TrainRequest(data=data_locs, out=out, cfg=cfg, val=val_locs, resume=resume, device=device, until_epoch=until)
     train_with_bars(req)
 
 

@@ -26,7 +26,7 @@ from .maps.io import load_map, map_attrs  # noqa: F401  (load_map: also part of 
 from .maps.topomap import TopoMap
 from .progress import Progress
 from .shards import layout
-from .shards.remote import parse_location
+from .shards.remote import RemotePath, check_bucket, parse_location
 from .shards.store import (
     array_for_write,
     begin_store,
@@ -415,7 +415,7 @@ def _ingest_job(source, out_dir, topomap, options, sink) -> IngestResult | Inges
 
 def ingest_many(
     sources: list[Path],
-    out_dir: Path,
+    out_dir: Any,
     maps: list[TopoMap | None],
     options: IngestOptions,
     workers: int = 1,
@@ -435,6 +435,9 @@ def ingest_many(
     from .engine.process import ProcessEngine
 
     engine = engine or ProcessEngine(workers)
+    out_dir = parse_location(out_dir)
+    if isinstance(out_dir, RemotePath):
+        check_bucket(out_dir)  # an unreachable endpoint, a missing bucket, refused credentials: one line, nothing written
     checked = _check_sources(sources, options)
     todo = [i for i, r in enumerate(checked) if r is None]
     sized = engine.name == "ray"  # only Ray schedules by memory; sizing opens each recording once more

@@ -15,6 +15,7 @@ values, so it loads with ``torch.load(weights_only=True)``.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -23,8 +24,8 @@ from typing import Any
 import torch
 
 from topotraj.toolkit.errors import ConfigError, StoreError, reason
-from topotraj.toolkit.files import sha256_file
 from topotraj.toolkit.grid import BevGrid
+from topotraj.toolkit.shards.store import metadata_bytes
 
 FORMAT = "topotraj-checkpoint"
 FORMAT_VERSION = 1
@@ -36,7 +37,7 @@ def checkpoint_dir(run_dir: Path) -> Path:
 
 def store_identity(path: Path) -> dict[str, Any]:
     """A store's name, path and the SHA-256 of its metadata (sources, map, labels: what defines its content)."""
-    return {"name": path.name, "path": str(path), "sha256": sha256_file(path / "zarr.json")}
+    return {"name": path.name, "path": str(path), "sha256": hashlib.sha256(metadata_bytes(path)).hexdigest()}
 
 
 def save_checkpoint(state: dict[str, Any], path: Path) -> None:

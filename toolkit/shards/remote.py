@@ -60,7 +60,8 @@ class RemotePath:
         bucket, _, key = rest.strip("/").partition("/")
         if scheme not in SCHEMES or not bucket:
             raise StorageError(f"{url} is not an object storage URL; use s3://BUCKET/PREFIX (or gs://, az://)")
-        merged = dict(options or {})
+        merged = {opt: os.environ[env] for env, opt in ENV_OPTIONS.items() if os.environ.get(env)} if scheme == "s3" else {}
+        merged.update(options or {})  # the driver's settings travel with the path to every worker
         return RemotePath(f"{scheme}://{bucket}" + (f"/{key.strip('/')}" if key else ""), tuple(sorted(merged.items())))
 
     @property
@@ -285,7 +286,7 @@ def zarr_store(path: RemotePath, read_only: bool) -> Any:
     from zarr.storage import ObjectStore
 
     store = ObjectStore(bucket_store(path, _obj(path)), read_only=read_only)
-    if read_only and path.cache_dir:
+    if read_only:  # whole objects, kept in memory (and in the cache folder when there is one)
         from .cache import CachedStore
 
         return CachedStore(store, path, path.cache_dir, path.cache_bytes)

@@ -65,9 +65,9 @@ def partial_path(final: Any) -> Any:
 
 def open_group(path: Any, mode: str = "r") -> zarr.Group:
     """The zarr group of a local or remote store (``mode`` as zarr's: r, r+, w)."""
-    if is_remote(path):
+    if is_remote(path):  # only v3, never consolidated: no probing for v2 keys, one request less per open
         store = remote.zarr_store(path, read_only=mode == "r")
-        return zarr.open_group(store=store, mode=mode, **({"zarr_format": 3} if mode == "w" else {}))  # type: ignore[arg-type]
+        return zarr.open_group(store=store, mode=mode, zarr_format=3, use_consolidated=False)  # type: ignore[arg-type]
     return zarr.open_group(str(path), mode=mode, **({"zarr_format": 3} if mode == "w" else {}))  # type: ignore[arg-type]
 
 
@@ -76,6 +76,16 @@ def has_metadata(path: Any) -> bool:
     if is_remote(path):
         return remote.exists(path, "zarr.json")
     return (Path(path) / "zarr.json").is_file()
+
+
+def metadata_bytes(path: Any) -> bytes:
+    """The bytes of a store's root ``zarr.json`` (what defines its content: sources, map, labels)."""
+    if is_remote(path):
+        data = remote.read_bytes(path, "zarr.json")
+        if data is None:
+            raise StoreError(f"{path} is not a topotraj shard store (no zarr.json); run topotraj ingest to make one")
+        return data
+    return (Path(path) / "zarr.json").read_bytes()
 
 
 def is_complete(path: Any) -> bool:
@@ -296,7 +306,19 @@ def describe_partial(part: Any) -> str:
     return f"{part} is an unfinished store (a topotraj label or ingest was interrupted; {kept}); rerun that command, or delete {part}"
 
 
-def _unreadable(store: Path, name: str, e: BaseException | str) -> StoreError:
+_KEYS: dict[str, set[str]] = {}
+"""Object keys of the remote stores this process opened, by URL (one LIST per store: complete stores do not change)."""
+
+
+def _remote_keys(store: RemotePath, name: str) -> set[str]:
+    """The keys under array ``name`` of the remote store ``store``, relative to the array."""
+    if store.url not in _KEYS:
+        _KEYS[store.url] = remote.list_keys(store)
+    prefix = f"{name}/"
+    return {k[len(prefix) :] for k in _KEYS[store.url] if k.startswith(prefix)}
+
+
+def _unreadable(store: Any, name: str, e: BaseException | str) -> StoreError:
     why = e if isinstance(e, str) else reason(e, 200)
     return StoreError(f"{store}: array {name} cannot be read ({why}); run topotraj inspect --verify {store} and re-ingest")
 
@@ -319,7 +341,7 @@ class CheckedArray:
 
     def __init__(self, store: Any, name: str, arr: zarr.Array, all_chunks: bool):
         self._store, self._name, self._arr, self._all_chunks = store, name, arr, all_chunks
-        self._present: set[str] | None = None  # remote: the chunk keys, listed once (a complete store never changes)
+        self._present: set[str] | None = None  # remote: the chunk keys (see ShardStore.keys)
 
     def __getattr__(self, attr: str) -> Any:
         return getattr(self._arr, attr)
@@ -337,7 +359,7 @@ class CheckedArray:
             rows = _rows(key, int(self._arr.shape[0])) if self._arr.ndim else None
             if rows is None or len(rows):
                 if is_remote(self._store) and self._present is None:
-                    self._present = remote.list_keys(self._store / self._name)
+                    self._present = _remote_keys(self._store, self._name)
                 missing = missing_chunks(self._store / self._name, self._arr, rows, self._present)
                 if missing:
                     raise _unreadable(self._store, self._name, f"chunk file {missing[0]} is missing")
@@ -361,13 +383,23 @@ class ShardStore:
         note = recover_store(self.path)
         self.notes = [note] if note else []
         """What opening repaired (a store swap a kill interrupted)."""
-        if not has_metadata(self.path):
+        if isinstance(self.path, RemotePath):
+            _KEYS.pop(self.path.url, None)  # listed afresh by the first checked read
+        elif not has_metadata(self.path):
             raise StoreError(f"{self.path} is not a topotraj shard store (no zarr.json); run topotraj ingest to make one")
         try:
             self.group = open_group(self.path, mode="r")
             attrs: dict[str, Any] = dict(self.group.attrs)  # JSON; the shard schema says what is there
         except Exception as e:  # JSONDecodeError, metadata errors
+            if isinstance(self.path, RemotePath) and not has_metadata(self.path):
+                raise StoreError(
+                    f"{self.path} is not a topotraj shard store (no zarr.json); run topotraj ingest to make one"
+                ) from None
             raise _unreadable(self.path, "/ (zarr.json)", e) from None
+        if isinstance(self.path, RemotePath) and not attrs.get("complete"):  # written in place: no marker yet
+            raise StoreError(
+                f"{self.path} is incomplete (an ingest was interrupted or is running); rerun the same topotraj ingest command"
+            )
         schema = attrs.get("schema", {})
         if not isinstance(schema, dict) or schema.get("name") != SCHEMA_NAME:
             raise StoreError(f"{self.path} is a zarr group but not a topotraj shard store; run topotraj ingest to make one")
@@ -400,14 +432,19 @@ class ShardStore:
 
     def array(self, name: str) -> Any:
         """The array ``name`` (typed loosely: zarr types its reads as a union of scalars and arrays);
-        its reads raise :class:`StoreError` on a corrupt or missing chunk."""
+        its reads raise :class:`StoreError` on a corrupt or missing chunk. Opened once per store
+        (a finished store does not change; on object storage each opening is a request)."""
+        cached = self.__dict__.setdefault("_arrays", {})
+        if name in cached:
+            return cached[name]
         try:
             arr = self.group[name]
         except Exception as e:  # KeyError for a missing array, JSON or codec errors for broken metadata
             raise _unreadable(self.path, name, e) from None
         if not isinstance(arr, zarr.Array):
             raise _unreadable(self.path, name, "a group, not an array")
-        return CheckedArray(self.path, name, arr, self.checked)
+        cached[name] = CheckedArray(self.path, name, arr, self.checked)
+        return cached[name]
 
     def read(self, name: str) -> np.ndarray:
         return np.asarray(self.array(name)[...])
