@@ -16,6 +16,7 @@ from .maps.io import map_attrs
 from .maps.topomap import TopoMap
 from .progress import Progress
 from .shards import layout
+from .shards.remote import is_remote
 from .shards.store import ShardStore, clone_store_for_rewrite, discard_partial, finish_store, store_lock, write_arrays
 from .track import PoseTrack
 
@@ -47,6 +48,11 @@ def relabel_store(
     Arrays that do not change (track, keyframes, BEV) are hard-linked into the new version, which
     replaces the old one only when complete. Holds the store's lock, like ingest.
     """
+    if is_remote(path):
+        raise StoreError(
+            f"{path}: topotraj label rewrites stores on a local disk (object storage has no rename to swap the new "
+            "labels in atomically); re-ingest with --map --overwrite, or label a local copy"
+        )
     with store_lock(path):
         return _relabel_locked(path, topomap, keyframe_spacing_m, include_current, progress)
 
