@@ -89,9 +89,9 @@ def same_arrays(a: ShardStore, b: ShardStore) -> None:
 
 @pytest.fixture(scope="module")
 def drives(tmp_path_factory):
-    """Two small LiDAR drives (> 128 keyframes each: two BEV shards and a bit) with their clicks."""
+    """Two small LiDAR drives (~100 keyframes each: one full BEV shard and a part) with their clicks."""
     root = tmp_path_factory.mktemp("fleet")
-    return [make_lidar_drive(root / f"rec{i}", length_m=300, seed=20 + i, points=300, drive=9300 + i) for i in range(2)]
+    return [make_lidar_drive(root / f"rec{i}", length_m=200, seed=20 + i, points=300, drive=9300 + i) for i in range(2)]
 
 
 @pytest.fixture(scope="module")
@@ -295,16 +295,20 @@ def test_engines_agree(drives, tmp_path):
 
 
 def _die_once_mid_bev(marker: str, source, out, topomap, options, sink):
-    """Engine job: the ingest, whose first attempt SIGKILLs its own worker once two BEV shards are under way
-    (the first is written then) — a worker lost mid-write, which Ray must retry."""
+    """Engine job: the ingest, whose first attempt SIGKILLs its own worker once its first BEV shard is written
+    (the store records it) — a worker lost mid-write, which Ray must retry."""
     from topotraj.toolkit.ingest import _ingest_job
+    from topotraj.toolkit.sources import open_recording
 
     first = not Path(marker).exists()
     Path(marker).touch()
+    final = f"{out}/{open_recording(source).info.name}.zarr"
 
     def watch(*event):
         sink(*event)
-        if first and event[1] == "bev" and event[2] >= 128:
+        if first and event[1] == "bev" and event[2] >= 64:
+            while _bev_done(final) < 64:  # the shard is written by a background thread
+                time.sleep(0.02)
             os.kill(os.getpid(), signal.SIGKILL)
 
     return _ingest_job(source, out, topomap, options, watch)
