@@ -16,6 +16,7 @@ from topotraj.toolkit.maps.build import resolve_crs
 from topotraj.toolkit.maps.io import load_map
 from topotraj.toolkit.maps.topomap import TopoMap
 from topotraj.toolkit.relabel import relabel_store
+from topotraj.toolkit.shards.remote import RemotePath
 from topotraj.toolkit.shards.store import find_stores
 from topotraj.toolkit.sources import SourceOptions
 
@@ -95,6 +96,12 @@ def ingest_command(
     crs = resolve_crs(crs) if crs else None
     out_loc = location(out, storage_options)
     recordings = [location(s, storage_options) for s in sources]
+    remote_recs = [str(r) for r in recordings if isinstance(r, RemotePath)]
+    if remote_recs:
+        fail(
+            f"{remote_recs[0]}: recordings are read from a local or shared file system for now (stores may be on object "
+            "storage); copy it to a local folder first"
+        )
     map_paths = map_paths or []
     if len(map_paths) not in (0, 1, len(sources)):
         fail(

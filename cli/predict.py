@@ -68,6 +68,8 @@ def predict_command(
         if map_path is None:
             fail(f"{source}: pass --map MAP (a build-map output or the click file of this drive); predictions follow its route")
     topomap = load_map(map_path)
+    if isinstance(source, RemotePath) and not is_store:
+        fail(f"{source} is no shard store; recordings are read from a local or shared file system for now")
     if is_store:
         store = ShardStore(source)
     else:

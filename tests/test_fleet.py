@@ -264,6 +264,11 @@ def test_bad_object_storage_is_one_line(s3, drives, case, request):
     one_error_line(invoke("inspect", url, *args), says)
 
 
+def test_a_recording_on_object_storage_is_refused_in_one_line(s3, tmp_path):
+    one_error_line(invoke("ingest", "s3://fleet-any/drive.mcap", "-o", tmp_path / "s"), "local or shared file system")
+    assert not (tmp_path / "s").exists()
+
+
 def test_a_ray_cluster_that_cannot_be_reached_is_one_line(drives, tmp_path):
     pytest.importorskip("ray", reason="needs ray (the test extras)")
     drive, clicks = drives[1]
