@@ -13,6 +13,7 @@ from topotraj.models.zoo.registry import NONLEARNED, check_predictor
 
 from ._common import console, fail, user_errors
 from .progress import make_progress
+from .storage import cache_dir_flag, cache_size_flag, location, storage_option_flag
 
 if TYPE_CHECKING:  # torch, zarr, matplotlib are imported by the command, not by every topotraj start
     from topotraj.models.predictor import NamedPredictor
@@ -96,7 +97,9 @@ def eval_command(
         "--model",
         help=f"Predictor: {' | '.join(NONLEARNED)}, or a run folder / checkpoint of topotraj train. Repeat to compare several.",
     ),
-    data: Path = typer.Option(..., "--data", help="A store or the output folder of topotraj ingest."),
+    data_text: str = typer.Option(
+        ..., "--data", help="A store or the output folder of topotraj ingest (also s3://bucket/prefix)."
+    ),
     split: Optional[List[str]] = typer.Option(
         None, "--split", help="Only these recordings (store names); repeatable or comma-separated."
     ),
@@ -146,8 +149,12 @@ def eval_command(
         "--set",
         help="For topotraj-diffusion / topotraj-flow: a sampling setting, e.g. model.sample_steps=2, model.num_samples=32 (repeatable).",
     ),
+    storage_options: Optional[List[str]] = storage_option_flag(),
+    cache_dir: Optional[Path] = cache_dir_flag(),
+    cache_size: float = cache_size_flag(),
 ) -> None:
     """Evaluate predictors on labelled stores and print a table per recording and overall."""
+    data = location(data_text, storage_options, cache_dir, cache_size)
 
     if metric not in ("paper", "aligned"):
         fail(f"--metric must be paper or aligned (got {metric!r})")
@@ -168,7 +175,7 @@ def eval_command(
         fail(f"--samples must be at least 1 (got {samples})")
     if with_lidar and export_mcap is None:
         fail("--with-lidar adds scans to the MCAP export; pass --export-mcap FILE too")
-    if not data.exists():
+    if isinstance(data, Path) and not data.exists():  # a remote location is checked when it is listed
         fail(f"{data} does not exist; pass a store or the output folder of topotraj ingest")
     for m in model:
         check_predictor(m)  # before torch loads

@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, List, Optional
+from typing import TYPE_CHECKING, Any, List, Optional
 
 import typer
 
 from topotraj.models.zoo.registry import NONLEARNED, check_predictor
 from topotraj.toolkit.errors import StoreError
+from topotraj.toolkit.shards.remote import RemotePath
 
 from ._common import console, fail, user_errors
 from .progress import make_progress, stage_bars
+from .storage import location, storage_option_flag
 
 if TYPE_CHECKING:  # torch, zarr and the readers are imported by the command, not by every topotraj start
     from topotraj.models.predictor import NamedPredictor
@@ -25,8 +27,10 @@ checks that the two agree)."""
 
 @user_errors
 def predict_command(
-    source: Path = typer.Argument(
-        ..., help="A recording ingest reads (KITTI raw drive, .mcap, .bag, ROS2 bag folder) or a store (*.zarr)."
+    source_text: str = typer.Argument(
+        ...,
+        metavar="SOURCE",
+        help="A recording ingest reads (KITTI raw drive, .mcap, .bag, ROS2 bag folder) or a store (*.zarr, also s3://...).",
     ),
     model: str = typer.Option(..., "--model", help=f"A run folder / checkpoint of topotraj train, or {' | '.join(NONLEARNED)}."),
     map_path: Optional[Path] = typer.Option(
@@ -48,13 +52,15 @@ def predict_command(
     overrides: Optional[List[str]] = typer.Option(
         None, "--set", help="For a generative model: a sampling setting, e.g. model.sample_steps=2 (repeatable)."
     ),
+    storage_options: Optional[List[str]] = storage_option_flag(),
 ) -> None:
     """Predict the path ahead at every keyframe, also the last ones that have no future yet."""
+    source = location(source_text, storage_options)
     if out.suffix not in FORMATS:
         fail(f"-o {out}: predictions are written as {', '.join(FORMATS)}; pick one of these suffixes")
     if with_lidar and export_mcap is None:
         fail("--with-lidar adds scans to the MCAP export; pass --export-mcap FILE too")
-    if not source.exists():
+    if not isinstance(source, RemotePath) and not source.exists():
         fail(f"{source} does not exist; pass a recording or a store (*.zarr)")
     if map_path is not None and not map_path.exists():
         fail(f"{map_path} does not exist; pass a map (topotraj build-map output) or a click file")
@@ -63,16 +69,18 @@ def predict_command(
     from topotraj.toolkit.maps.io import load_map
     from topotraj.toolkit.predict import Sink, header, open_sink, predict_store
     from topotraj.toolkit.shards.layout import STORE_SUFFIX
-    from topotraj.toolkit.shards.store import ShardStore
+    from topotraj.toolkit.shards.store import ShardStore, has_metadata
     from topotraj.toolkit.sources import SourceOptions
 
     predictor = open_predictor(model, device, batch_size, list(overrides or []), seed)
-    is_store = source.name.endswith(STORE_SUFFIX) and (source / "zarr.json").is_file()
+    is_store = source.name.endswith(STORE_SUFFIX) and has_metadata(source)
     if map_path is None:
         map_path = _store_map(source) if is_store else None
         if map_path is None:
             fail(f"{source}: pass --map MAP (a build-map output or the click file of this drive); predictions follow its route")
     topomap = load_map(map_path)
+    if isinstance(source, RemotePath) and not is_store:
+        fail(f"{source} is no shard store; recordings are read from a local or shared file system for now")
     if is_store:
         store = ShardStore(source)
     else:
@@ -113,7 +121,7 @@ def predict_command(
         console.print(f"MCAP for Foxglove: {export_mcap}")
 
 
-def _store_map(store: Path) -> Path | None:
+def _store_map(store: Any) -> Path | None:
     from topotraj.toolkit.shards.store import ShardStore
 
     attrs = ShardStore(store).attrs.get("map") or {}
@@ -121,7 +129,7 @@ def _store_map(store: Path) -> Path | None:
     return path if path is not None and path.exists() else None
 
 
-def _ingest(source: Path, work: Path, predictor: NamedPredictor, source_options: SourceOptions) -> ShardStore:
+def _ingest(source: Any, work: Path, predictor: NamedPredictor, source_options: SourceOptions) -> ShardStore:
     """Ingest ``source`` (BEV, no labels) on the model's grid and keyframe spacing."""
     from topotraj.toolkit.files import remove_made
     from topotraj.toolkit.ingest import IngestOptions, ingest_recording

@@ -29,8 +29,8 @@ from typing import Any, Iterator
 import torch
 
 from topotraj.toolkit.errors import ConfigError, StoreError, reason
-from topotraj.toolkit.files import sha256_file
 from topotraj.toolkit.grid import BevGrid
+from topotraj.toolkit.shards.store import metadata_bytes
 
 FORMAT = "topotraj-checkpoint"
 FORMAT_VERSION = 2  # 2: checksums, scaler, best, log, partial; 1 (no checksums) still loads
@@ -47,7 +47,7 @@ def checkpoint_dir(run_dir: Path) -> Path:
 
 def store_identity(path: Path) -> dict[str, Any]:
     """A store's name, path and the SHA-256 of its metadata (sources, map, labels: what defines its content)."""
-    return {"name": path.name, "path": str(path), "sha256": sha256_file(path / "zarr.json")}
+    return {"name": path.name, "path": str(path), "sha256": hashlib.sha256(metadata_bytes(path)).hexdigest()}
 
 
 # -- checksums -------------------------------------------------------------------------------------
