@@ -14,6 +14,7 @@ from rich.markup import escape
 
 from topotraj.toolkit.errors import TopotrajError, output_error
 from topotraj.toolkit.files import WRITE_ERRNOS
+from topotraj.toolkit.shards.remote import RemotePath
 
 # Tables stay readable when output goes to a file or a CI log (rich would fall back to 80 columns).
 _WIDTH = None if sys.stdout.isatty() else 140
@@ -48,11 +49,12 @@ def fail(message: str, code: int = 1) -> NoReturn:
     raise typer.Exit(code)
 
 
-def require_paths(paths: Iterable[Path], what: str) -> None:
-    """Refuse the first path that does not exist, in one line naming it and ``what`` it should be — before a
-    command imports its libraries, so a mistyped path is refused at once."""
+def require_paths(paths: Iterable[Path | RemotePath], what: str) -> None:
+    """Refuse the first local path that does not exist, in one line naming it and ``what`` it should be — before a
+    command imports its libraries, so a mistyped path is refused at once. A location on object storage
+    (``s3://``, ``gs://``, ``az://``: a :class:`RemotePath`) is not checked here; its reader refuses a missing one."""
     for p in paths:
-        if not p.exists():
+        if isinstance(p, Path) and not p.exists():
             fail(f"{p} does not exist; pass {what}")
 
 

@@ -9,19 +9,26 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
+from topotraj.toolkit.shards.remote import RemotePath
+
 from ._common import console, err_console, fail, finite, positive, require_paths, user_errors
-from .progress import make_progress, stage_bars
+from .progress import fleet_bar, make_progress, recording_bars, stage_bars
+from .storage import location, storage_option_flag
 
 if TYPE_CHECKING:
+    from topotraj.toolkit.ingest import IngestResult
     from topotraj.toolkit.maps.topomap import TopoMap
 
 
 @user_errors
 def ingest_command(
-    sources: List[Path] = typer.Argument(
-        ..., help="Recordings: KITTI raw drive folders, reference keyframe CSVs, .mcap, .bag, ROS2 bag folders."
+    sources: List[str] = typer.Argument(
+        ...,
+        help="Recordings: KITTI raw drive folders, reference keyframe CSVs, .mcap, .bag, ROS2 bag folders (also s3://.../x.mcap).",
     ),
-    out: Path = typer.Option(..., "-o", "--out", help="Output folder; one <recording>.zarr store per recording."),
+    out: str = typer.Option(
+        ..., "-o", "--out", help="Output folder or s3://bucket/prefix; one <recording>.zarr store per recording."
+    ),
     map_paths: Optional[List[Path]] = typer.Option(
         None,
         "--map",
@@ -60,21 +67,39 @@ def ingest_command(
         ),
     ),
     no_lidar: bool = typer.Option(False, "--no-lidar", help="Ingest poses and labels only, skip the LiDAR BEV."),
-    workers: int = typer.Option(1, "--workers", min=1, help="Recordings ingested in parallel (processes)."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Recordings ingested in parallel (processes; --engine process)."),
+    engine: str = typer.Option(
+        "process",
+        "--engine",
+        help="Where recordings are ingested: local (this process), process (--workers processes), ray (a Ray cluster).",
+    ),
+    ray_address: Optional[str] = typer.Option(
+        None,
+        "--ray-address",
+        help="--engine ray: auto (the cluster of this machine) or ray://HOST:PORT; absent: a local Ray for this run.",
+    ),
+    storage_options: Optional[List[str]] = storage_option_flag(),
     crs: Optional[str] = typer.Option(
         None, "--crs", help="Projected CRS for the poses, e.g. EPSG:32632 (default: the UTM zone of the data)."
     ),
 ) -> None:
     """Turn recordings into labelled shard stores (zarr v3)."""
+    out_loc = location(out, storage_options)
+    recordings = [location(s, storage_options) for s in sources]
+    remote_recs = [str(r) for r in recordings if isinstance(r, RemotePath)]
+    if remote_recs:
+        fail(
+            f"{remote_recs[0]}: recordings are read from a local or shared file system for now (stores may be on object "
+            "storage); copy it to a local folder first"
+        )
     map_paths = map_paths or []
     if len(map_paths) not in (0, 1, len(sources)):
         fail(
             f"give --map once (for every recording) or once per recording; got {len(map_paths)} maps for {len(sources)} recordings"
         )
-    require_paths(sources, "a recording: a KITTI raw drive folder, a keyframe CSV, .mcap, .bag or a ROS2 bag folder")
+    require_paths(recordings, "a recording: a KITTI raw drive folder, a keyframe CSV, .mcap, .bag or a ROS2 bag folder")
     require_paths(map_paths, "a map (topotraj build-map output) or a click file")
-    from rich.progress import TaskID
-
+    from topotraj.toolkit.engine import make_engine
     from topotraj.toolkit.ingest import IngestFailure, IngestOptions, IngestResult, ingest_many
     from topotraj.toolkit.labels.samples import LabelParams
     from topotraj.toolkit.maps.build import resolve_crs
@@ -100,16 +125,13 @@ def ingest_command(
             salvage=salvage,
         ),
     )
+    runner = make_engine(engine, workers, ray_address)
     with make_progress() as bars:
-        tasks: dict[tuple[str, str], TaskID] = {}
-
-        def progress(source: str, stage: str, done: int, total: int) -> None:
-            key = (source, stage)
-            if key not in tasks:
-                tasks[key] = bars.add_task(f"{Path(source).name} {stage}", total=total)
-            bars.update(tasks[key], completed=done, total=total)
-
-        outcomes = ingest_many(list(sources), out, maps, options, workers, progress)
+        if runner.name == "ray":  # a cluster's recordings: one bar for all of them
+            progress, done = fleet_bar(bars, len(sources))
+        else:
+            progress, done = recording_bars(bars), None
+        outcomes = ingest_many(recordings, out_loc, maps, options, workers, progress, engine=runner, done=done)
     results = [r for r in outcomes if isinstance(r, IngestResult)]
     failures = [r for r in outcomes if isinstance(r, IngestFailure)]
     for f in failures:
@@ -128,18 +150,28 @@ def ingest_command(
             str(r.samples),
             "yes" if s.get("bev") else "",
             f"{s['route_distance_median_m']:.2f}" if "route_distance_median_m" in s else "",
-            "skipped: complete (use --overwrite)"
-            if r.skipped
-            else (f"{s['route_far_matches']} route matches > 5 m" if s.get("route_far_matches") else ""),
+            _note(r),
         )
     console.print(table)
     if failures:
         fail(f"{len(failures)} of {len(sources)} recording(s) failed (listed above); {len(results)} ingested into {out}")
 
 
+def _note(r: IngestResult) -> str:
+    """The summary's note on one recording: skipped, resumed, far route matches."""
+    if r.skipped:
+        return "skipped: complete (use --overwrite)"
+    s, notes = r.stats, []
+    if "resumed_at_keyframe" in s:
+        notes.append(f"resumed at keyframe {s['resumed_at_keyframe']}")
+    if s.get("route_far_matches"):
+        notes.append(f"{s['route_far_matches']} route matches > 5 m")
+    return "; ".join(notes)
+
+
 @user_errors
 def label_command(
-    data: Path = typer.Argument(..., help="A store or the output folder of topotraj ingest."),
+    data: str = typer.Argument(..., help="A store or the output folder of topotraj ingest (or s3://bucket/prefix)."),
     map_path: Path = typer.Option(..., "--map", help="Topometric map to (re)label against."),
     keyframe_spacing: Optional[float] = typer.Option(
         None, "--keyframe-spacing", callback=positive, help="New keyframe spacing in metres (only for stores without LiDAR BEV)."
@@ -147,16 +179,18 @@ def label_command(
     include_current: Optional[bool] = typer.Option(
         None, "--include-current/--exclude-current", help="Ground truth starts at the current keyframe or the next one."
     ),
+    storage_options: Optional[List[str]] = storage_option_flag(),
 ) -> None:
     """Recompute the labels of existing stores from their stored poses (the recordings are not read)."""
-    require_paths([data], "a store or the output folder of topotraj ingest")
+    data_loc = location(data, storage_options)
+    require_paths([data_loc], "a store or the output folder of topotraj ingest")
     require_paths([map_path], "a map (topotraj build-map output) or a click file")
     from topotraj.toolkit.maps.io import load_map
     from topotraj.toolkit.relabel import relabel_store
     from topotraj.toolkit.shards.store import find_stores
 
     topomap = load_map(map_path)
-    stores = find_stores(data)
+    stores = find_stores(data_loc)
     if not stores:
         fail(f"{data} holds no shard stores (*.zarr); run topotraj ingest first")
     for path in stores:

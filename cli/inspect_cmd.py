@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Optional
+from typing import TYPE_CHECKING, List, Optional
 
 import typer
 from rich.markup import escape
@@ -12,8 +12,10 @@ from rich.table import Table
 
 from topotraj.schemas import errors as schema_errors
 from topotraj.toolkit.errors import StoreError
+from topotraj.toolkit.shards.remote import RemotePath
 
 from ._common import console, err_console, fail, user_errors
+from .storage import location, storage_option_flag
 
 if TYPE_CHECKING:  # numpy, zarr and the readers are imported by the functions that use them
     import numpy as np
@@ -260,7 +262,11 @@ def write_preview(store_path: Path, out: Path, count: int) -> Path:
 
 @user_errors
 def inspect_command(
-    path: Path = typer.Argument(..., help="A shard store (or a folder of them), a map file, a recording or a train run folder."),
+    path_text: str = typer.Argument(
+        ...,
+        metavar="PATH",
+        help="A shard store (or a folder of them, also s3://bucket/prefix), a map file, a recording or a train run folder.",
+    ),
     preview: Optional[Path] = typer.Option(
         None, "--preview", help="Stores: write a PNG of a few samples (BEV, route blue, ground truth red, past grey)."
     ),
@@ -271,8 +277,26 @@ def inspect_command(
         help="Stores: read every chunk of every array and check checksums, shapes, dtypes and attributes. "
         "Run folders: every checkpoint's checksums and weights, run.json, config.toml, log.csv.",
     ),
+    storage_options: Optional[List[str]] = storage_option_flag(),
 ) -> None:
     """Summarise a store, a map, a recording or a run folder and validate it (its schema; --verify: every byte)."""
+    path = location(path_text, storage_options)
+    if isinstance(path, RemotePath):
+        from topotraj.toolkit.shards.store import find_stores as find_remote_stores
+
+        ok = True
+        for p in find_remote_stores(path):
+            try:
+                ok &= inspect_store(p)
+            except StoreError as e:  # e.g. an unfinished store: says to rerun its ingest
+                err_console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False, soft_wrap=True)
+                ok = False
+                continue
+            if verify:
+                ok &= verify_problems(p)
+        if not ok:
+            raise typer.Exit(1)
+        return
     if not path.exists():
         fail(f"{path} does not exist")
     from topotraj.toolkit.shards.layout import PARTIAL_SUFFIX

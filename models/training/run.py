@@ -191,13 +191,18 @@ class Data:
     best_metric: str  # what best.pt minimises: "val_FDE", or "loss" without validation samples
 
 
+def _where(path: Any) -> Any:
+    """What tells two stores apart: a local path resolved; a store on object storage (a ``RemotePath``) as it is."""
+    return path.resolve() if isinstance(path, Path) else path
+
+
 def _data(req: TrainRequest, env: dist_env.DistEnv, device: torch.device, note: Callable[[str], None]) -> Data:
     """The stores, checked, as a dataset, and the run.json document that describes the run."""
     cfg = req.cfg
     train_paths, val_paths = _expand(req.data, "--data"), _expand(req.val, "--val")
     if not train_paths:
         raise StoreError("--data names no stores; pass the output folder of topotraj ingest")
-    same = sorted({p.resolve() for p in train_paths} & {p.resolve() for p in val_paths})
+    same = sorted({_where(p) for p in train_paths} & {_where(p) for p in val_paths}, key=str)
     if same:
         note(
             f"warning: --val names {', '.join(p.name for p in same)}, which --data trains on too; "
