@@ -74,3 +74,8 @@ def user_errors(fn: F) -> F:
             sys.exit(130)
 
     return wrapper  # type: ignore[return-value]
+
+
+IMAGE_CHOICES = ("png", "jpeg")
+"""``--image`` of eval/predict's MCAP export: encodings of ``toolkit.export.foxglove.IMAGE_FORMATS`` that Foxglove's
+Image panel shows (written out so the CLI need not import the exporter to check the flag)."""

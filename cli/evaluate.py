@@ -11,7 +11,7 @@ from rich.table import Table
 
 from topotraj.models.zoo.registry import NONLEARNED, check_predictor
 
-from ._common import console, fail, user_errors
+from ._common import IMAGE_CHOICES, console, fail, user_errors
 from .progress import make_progress
 
 if TYPE_CHECKING:  # torch, zarr, matplotlib are imported by the command, not by every topotraj start
@@ -139,6 +139,9 @@ def eval_command(
         "--with-lidar",
         help="With --export-mcap: add each keyframe's LiDAR scan, read from the recording the store was ingested from.",
     ),
+    image: str = typer.Option(
+        "png", "--image", help="With --export-mcap: the BEV image's encoding, png (lossless) | jpeg (about 10x smaller)."
+    ),
     device: str = typer.Option("cpu", "--device", help="For trained models: cpu | cuda."),
     batch_size: int = typer.Option(64, "--batch-size", min=1, help="For trained models: samples per inference batch."),
     overrides: Optional[List[str]] = typer.Option(
@@ -168,6 +171,8 @@ def eval_command(
         fail(f"--samples must be at least 1 (got {samples})")
     if with_lidar and export_mcap is None:
         fail("--with-lidar adds scans to the MCAP export; pass --export-mcap FILE too")
+    if image not in IMAGE_CHOICES:
+        fail(f"--image must be {' or '.join(IMAGE_CHOICES)} (got {image!r})")
     if not data.exists():
         fail(f"{data} does not exist; pass a store or the output folder of topotraj ingest")
     for m in model:
@@ -223,6 +228,7 @@ def eval_command(
             seed,
             export_mcap,
             with_lidar,
+            image,
         )
     except BaseException:
         for path in written:
@@ -246,6 +252,7 @@ def write_outputs(
     seed: int,
     export_mcap: Path | None,
     with_lidar: bool,
+    image: str = "png",
 ) -> None:
     """The report (JSON, per-sample CSV, offset plot), pictures and MCAP exports eval was asked for;
     each path is added to ``written`` once it is complete."""
@@ -287,7 +294,9 @@ def write_outputs(
         from topotraj.toolkit.export.recording import export_results
 
         names = short_names(predictors)
-        for path in export_results(export_mcap, stores, [(names[i], results[i]) for i in range(len(predictors))], with_lidar):
+        for path in export_results(
+            export_mcap, stores, [(names[i], results[i]) for i in range(len(predictors))], with_lidar, image=image
+        ):
             written.append(path)
             console.print(f"MCAP for Foxglove: {path}")
 

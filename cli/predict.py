@@ -10,7 +10,7 @@ import typer
 from topotraj.models.zoo.registry import NONLEARNED, check_predictor
 from topotraj.toolkit.errors import StoreError
 
-from ._common import console, fail, user_errors
+from ._common import IMAGE_CHOICES, console, fail, user_errors
 from .progress import make_progress, stage_bars
 
 if TYPE_CHECKING:  # torch, zarr and the readers are imported by the command, not by every topotraj start
@@ -35,6 +35,7 @@ def predict_command(
     out: Path = typer.Option(..., "-o", "--out", help=f"Predictions file: {' | '.join(FORMATS)} by its suffix."),
     export_mcap: Optional[Path] = typer.Option(None, "--export-mcap", help="Also write the predictions as an MCAP for Foxglove."),
     with_lidar: bool = typer.Option(False, "--with-lidar", help="With --export-mcap: add each keyframe's LiDAR scan."),
+    image: str = typer.Option("png", "--image", help="With --export-mcap: the BEV image's encoding, png | jpeg."),
     work: Optional[Path] = typer.Option(
         None, "--work", help="Where a recording's store is ingested (default: beside --out); reused when complete."
     ),
@@ -54,6 +55,8 @@ def predict_command(
         fail(f"-o {out}: predictions are written as {', '.join(FORMATS)}; pick one of these suffixes")
     if with_lidar and export_mcap is None:
         fail("--with-lidar adds scans to the MCAP export; pass --export-mcap FILE too")
+    if image not in IMAGE_CHOICES:
+        fail(f"--image must be {' or '.join(IMAGE_CHOICES)} (got {image!r})")
     if not source.exists():
         fail(f"{source} does not exist; pass a recording or a store (*.zarr)")
     if map_path is not None and not map_path.exists():
@@ -91,7 +94,7 @@ def predict_command(
         if export_mcap is not None:
             from topotraj.toolkit.export.recording import ExportSink, StoreExporter
 
-            exporter = StoreExporter(export_mcap, store, with_lidar)
+            exporter = StoreExporter(export_mcap, store, with_lidar, image)
         # the MCAP first: sinks close in order, and a failure aborts them all, a closed MCAP included
         sinks: list[Sink] = [ExportSink(exporter, predictor.name)] if exporter is not None else []
         sinks.append(open_sink(out, meta))
