@@ -238,3 +238,28 @@ def meridian_convergence(lat_deg: np.ndarray, lon_deg: np.ndarray, crs: str) -> 
     # pyproj reports the convergence in degrees, positive when grid north is east of true north;
     # a CCW-from-east heading then grows by the same angle.
     return np.deg2rad(np.asarray(factors.meridian_convergence, np.float64))
+
+
+def douglas_peucker(poly: np.ndarray, tol: float) -> np.ndarray:
+    """Indices (sorted) of the vertices of the polyline ``poly`` (N, 2) metres that Douglas–Peucker keeps at
+    tolerance ``tol`` (m): the first and last always, then every vertex farther than ``tol`` from its chord."""
+    keep = np.zeros(len(poly), bool)
+    keep[[0, -1]] = True
+    stack = [(0, len(poly) - 1)]
+    while stack:
+        a, b = stack.pop()
+        if b <= a + 1:
+            continue
+        seg = poly[b] - poly[a]
+        length = np.hypot(*seg)
+        rel = poly[a + 1 : b] - poly[a]
+        if length < 1e-9:
+            dist = np.hypot(rel[:, 0], rel[:, 1])
+        else:
+            dist = np.abs(rel[:, 0] * seg[1] - rel[:, 1] * seg[0]) / length
+        k = int(np.argmax(dist))
+        if dist[k] > tol:
+            m = a + 1 + k
+            keep[m] = True
+            stack += [(a, m), (m, b)]
+    return np.flatnonzero(keep)

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..driven import DrivenPath
 from ..errors import MapError
-from ..geo import utm_to_wgs84, wgs84_to_utm
+from ..geo import douglas_peucker, utm_to_wgs84, wgs84_to_utm
 from ..labels.keyframes import select_keyframes
 from ..maps import TopoMap, build_map, read_map, write_map
 from .mosaic import Mosaic
@@ -35,26 +35,6 @@ clicks a person would have placed; saving densifies them again, so the route mov
 
 TRACK_STEP_M = 1.0
 """The drive is shown with one vertex per metre of travel (a long drive's every pose would be slow to draw)."""
-
-
-def douglas_peucker(poly: np.ndarray, tol: float) -> np.ndarray:
-    """Indices (sorted) of the vertices of ``poly`` (N, 2, m) that Douglas–Peucker keeps at tolerance ``tol`` (m)."""
-    keep = np.zeros(len(poly), bool)
-    keep[[0, -1]] = True
-    stack = [(0, len(poly) - 1)]
-    while stack:
-        a, b = stack.pop()
-        if b <= a + 1:
-            continue
-        seg = poly[b] - poly[a]
-        length = np.hypot(*seg)
-        rel = poly[a + 1 : b] - poly[a]
-        dist = np.hypot(rel[:, 0], rel[:, 1]) if length < 1e-9 else np.abs(rel[:, 0] * seg[1] - rel[:, 1] * seg[0]) / length
-        k = int(np.argmax(dist))
-        if dist[k] > tol:
-            keep[a + 1 + k] = True
-            stack += [(a, a + 1 + k), (a + 1 + k, b)]
-    return np.flatnonzero(keep)
 
 
 @dataclass

@@ -23,7 +23,7 @@ from xml.sax.saxutils import escape
 
 import numpy as np
 
-from ..geo import arc_length, densify, interpolate_at, utm_to_wgs84
+from ..geo import arc_length, densify, douglas_peucker, interpolate_at, utm_to_wgs84
 
 
 @dataclass
@@ -39,30 +39,6 @@ class Clicks:
     xy: np.ndarray
     latlon: np.ndarray
     crs: str
-
-
-def _douglas_peucker(poly: np.ndarray, tol: float) -> np.ndarray:
-    """Indices (sorted) of the vertices Douglas–Peucker keeps at tolerance ``tol`` (m)."""
-    keep = np.zeros(len(poly), bool)
-    keep[[0, -1]] = True
-    stack = [(0, len(poly) - 1)]
-    while stack:
-        a, b = stack.pop()
-        if b <= a + 1:
-            continue
-        seg = poly[b] - poly[a]
-        length = np.hypot(*seg)
-        rel = poly[a + 1 : b] - poly[a]
-        if length < 1e-9:
-            dist = np.hypot(rel[:, 0], rel[:, 1])
-        else:
-            dist = np.abs(rel[:, 0] * seg[1] - rel[:, 1] * seg[0]) / length
-        k = int(np.argmax(dist))
-        if dist[k] > tol:
-            m = a + 1 + k
-            keep[m] = True
-            stack += [(a, m), (m, b)]
-    return np.flatnonzero(keep)
 
 
 def click_route(
@@ -96,7 +72,7 @@ def click_route(
         sm = np.column_stack([np.convolve(pad[:, 0], ker, "valid"), np.convolve(pad[:, 1], ker, "valid")])
         sm[0], sm[-1] = line[0], line[-1]
         line = sm
-    picked: set[int] = set(_douglas_peucker(line, bend_tolerance_m).tolist())
+    picked: set[int] = set(douglas_peucker(line, bend_tolerance_m).tolist())
     if junctions is not None and len(junctions):
         for j in np.asarray(junctions)[:, :2]:
             d = np.hypot(*(line - j).T)
