@@ -113,3 +113,15 @@ def topotraj(*args, cwd: Path | None = None, check: bool = True, env: Mapping[st
     if check and run.returncode != 0:
         raise AssertionError(f"topotraj {' '.join(run.args)} failed ({run.returncode}):\n{run.stdout}\n{run.stderr}")
     return run
+
+
+def terminal_signals() -> None:
+    """``preexec_fn`` for a child that a test will Ctrl-C: SIGINT and SIGQUIT at their defaults and unblocked, as a
+    terminal starts a program. The test process can hold them ignored for a moment (likely a C ``system()`` call in some
+    thread, which ignores both while its command runs), and a child forked then keeps them ignored (seen: a click server
+    with SigIgn 0x81001006, SIGINT included, that no Ctrl-C ended)."""
+    import signal
+
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGQUIT})
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGQUIT, signal.SIG_DFL)

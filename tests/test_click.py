@@ -14,7 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from conftest import make_lidar_drive
+from conftest import make_lidar_drive, terminal_signals
 from typer.testing import CliRunner
 
 from topotraj.cli.app import app
@@ -255,13 +255,6 @@ def test_page_in_headless_chromium(served, tmp_path):
         (Path(shots) / "click-page.png").write_bytes(shot)
 
 
-def _terminal_sigint() -> None:
-    import signal
-
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 def test_cli_serves_until_saved_or_interrupted(store, tmp_path):
     """The real command: prints the URL, saves through it and ends (--once); without --once Ctrl-C ends it."""
     import signal
@@ -270,9 +263,8 @@ def test_cli_serves_until_saved_or_interrupted(store, tmp_path):
 
     def start(*extra: str) -> tuple[subprocess.Popen, str]:
         cmd = [sys.executable, "-u", "-m", "topotraj.cli.app", "click", str(store), "--no-browser", *extra]
-        # Ctrl-C as a terminal gives it: SIGINT neither ignored nor blocked in the child, whatever this test
-        # process inherited (in a full suite run the child here never saw the SIGINT; alone it did)
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=_terminal_sigint)
+        # Ctrl-C as a terminal gives it, whatever this process holds ignored at the moment of the fork
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=terminal_signals)
         assert proc.stdout is not None
         for line in proc.stdout:
             if line.startswith("http://127.0.0.1:"):

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zarr
-from conftest import make_lidar_drive
+from conftest import make_lidar_drive, terminal_signals
 from typer.testing import CliRunner
 
 from topotraj.cli.app import app
@@ -194,7 +194,7 @@ def _kill_batch(cmd: list[str], stores: list[Path], sig: signal.Signals, log: Pa
     """Run ``cmd``; once both stores are being written and one has ``bev_rows`` of BEV, send ``sig`` to it
     and assert that its children (the workers) end within 3 s."""
     with open(log, "w") as f:
-        parent = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT)
+        parent = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, preexec_fn=terminal_signals)
     parts = [partial_path(s) for s in stores]
     deadline = time.monotonic() + 120
     while not (all(p.exists() for p in parts) and max(map(_bev_done, parts)) >= bev_rows):
