@@ -14,6 +14,8 @@ $(STAMP): pyproject.toml setup.py
 	# Pinned: a CPU build of this torch is on the project machines; a loose spec pulls a multi-GB CUDA build.
 	$(BIN)/pip install --quiet torch==2.13.0
 	$(BIN)/pip install --quiet -e '.[test]'
+	# Raw Ouster packets: ouster-sdk pins rosbags==0.9.23 (its own bag reader) against our rosbags>=0.10; its packet core needs only numpy.
+	$(BIN)/pip install --quiet --no-deps ouster-sdk==1.0.1
 	touch $(STAMP)
 
 test: lint typecheck

@@ -50,7 +50,10 @@ def ingest_command(
         1.73, "--sensor-height", callback=finite, help="LiDAR height above the ground in metres (z shift)."
     ),
     lidar_topic: Optional[str] = typer.Option(
-        None, "--lidar-topic", help="MCAP/bag: PointCloud2 topic (default: found by type)."
+        None, "--lidar-topic", help="MCAP/bag: PointCloud2 or raw packet topic (default: found by type)."
+    ),
+    lidar_model: Optional[str] = typer.Option(
+        None, "--lidar-model", help="Raw packets: the LiDAR model where they do not say, e.g. HDL-64E."
     ),
     pose_topic: Optional[str] = typer.Option(None, "--pose-topic", help="MCAP/bag: NavSatFix, Odometry or /tf topic for poses."),
     imu_topic: Optional[str] = typer.Option(None, "--imu-topic", help="MCAP/bag: Imu topic for the heading."),
@@ -123,6 +126,7 @@ def ingest_command(
             frame=frame,
             intensity_max=intensity_max,
             salvage=salvage,
+            lidar_model=lidar_model,
         ),
     )
     runner = make_engine(engine, workers, ray_address)

@@ -121,7 +121,7 @@ def inspect_map(path: Path) -> bool:
     return not problems
 
 
-def inspect_recording(path: Path) -> bool:
+def inspect_recording(path: Path, lidar_model: str | None = None) -> bool:
     """Print what a recording holds; False (exit 1) where part of it is lost (a cut-off or corrupt MCAP)."""
     import numpy as np
 
@@ -129,7 +129,7 @@ def inspect_recording(path: Path) -> bool:
 
     rec = open_recording(path, SourceOptions(salvage=True))  # shown as far as it is readable
     if rec.info.kind.startswith(("mcap", "rosbag")):
-        return inspect_ros(path)
+        return inspect_ros(path, lidar_model)
     track = rec.pose_track()
     scans = rec.scan_times_ns()
     console.print(
@@ -164,17 +164,17 @@ def _ros_notes(info: dict) -> list[str]:
         lost = " — ingest refuses it; --salvage ingests the complete messages" if notes.get("salvaged") else ""
         lines.append(f"damaged: {notes['damage']}{lost}")
     lines += [f"{role}: {text}" for role, text in notes.get("topic_choices", {}).items()]
-    lines += [f"{key}: {notes[key]}" for key in ("metadata", "counts", "clocks") if notes.get(key)]
+    lines += [f"{key}: {notes[key]}" for key in ("metadata", "counts", "clocks", "packets") if notes.get(key)]
     intensity = (info.get("scan") or {}).get("intensity") or {}
     if intensity.get("scale"):
         lines.append(f"intensity: {intensity['scale']}")
     return lines
 
 
-def inspect_ros(path: Path) -> bool:
+def inspect_ros(path: Path, lidar_model: str | None = None) -> bool:
     from topotraj.toolkit.sources.ros.summary import summarize_recording
 
-    info = summarize_recording(path, salvage=True)
+    info = summarize_recording(path, salvage=True, lidar_model=lidar_model)
     t = Table(title=escape(_ros_title(info, path.name)))
     for col in ("topic", "type", "count", "span (s)", "ingest uses as"):
         t.add_column(col)
@@ -278,6 +278,9 @@ def inspect_command(
         "Run folders: every checkpoint's checksums and weights, run.json, config.toml, log.csv.",
     ),
     storage_options: Optional[List[str]] = storage_option_flag(),
+    lidar_model: Optional[str] = typer.Option(
+        None, "--lidar-model", help="Recordings of raw packets: the LiDAR model, e.g. HDL-64E."
+    ),
 ) -> None:
     """Summarise a store, a map, a recording or a run folder and validate it (its schema; --verify: every byte)."""
     path = location(path_text, storage_options)
@@ -326,6 +329,6 @@ def inspect_command(
                 out = preview if len(stores) == 1 else preview.with_name(f"{preview.stem}-{p.name[:-5]}{preview.suffix}")
                 console.print(f"preview: {write_preview(p, out, samples)}")
     else:
-        ok = inspect_recording(path)
+        ok = inspect_recording(path, lidar_model)
     if not ok:
         raise typer.Exit(1)

@@ -4,7 +4,8 @@ Reads ``.mcap`` (ROS2 CDR and ROS1 profiles, indexed or not), ROS1 ``.bag`` (any
 ROS2 bag folders (sqlite3 or mcap storage). Topics are found by message type and can be overridden
 (:mod:`.topics`):
 
-- LiDAR: ``sensor_msgs/PointCloud2`` (the busiest one);
+- LiDAR: ``sensor_msgs/PointCloud2`` (the busiest one), else raw packets decoded to points (:mod:`.packets`:
+  Velodyne, Hesai, Ouster);
 - pose, first that works (:mod:`.poses`): ``sensor_msgs/NavSatFix`` (+ ``sensor_msgs/Imu`` orientation for
   the heading) → UTM; ``/tf`` (a world frame such as ``map``/``world`` → the moving body) → local metric
   frame; ``nav_msgs/Odometry`` → local metric frame. Both prefer the REP-105 body frame (``base_link``,
@@ -44,6 +45,8 @@ from ..base import DEFAULT_SENSOR_HEIGHT_M, Scan, SourceInfo
 from .base import Backend, RawMessage, TopicInfo, header_stamp
 from .mcap_chunks import Location
 from .open import open_backend
+from .packets import PACKET_TYPES
+from .packets.source import PacketScans
 from .pointcloud2 import (
     INTENSITY_NAMES,
     IntensitySpec,
@@ -158,6 +161,8 @@ class RosRecording:
             read either way (``info.notes["damage"]``).
         use_calib: apply the /tf_static LiDAR extrinsics (default); False uses the KITTI Velodyne mounting
             for every cloud, as the reference code does (``topotraj ingest --no-calib``).
+        lidar_model: the LiDAR model of a raw packet topic where its packets do not name it (``--lidar-model``,
+            e.g. ``HDL-64E``; :mod:`.packets.velodyne`).
     """
 
     def __init__(
@@ -175,6 +180,7 @@ class RosRecording:
         crs: str | None = None,
         salvage: bool = False,
         use_calib: bool = True,
+        lidar_model: str | None = None,
     ) -> None:
         self.path = Path(path)
         self.sensor_height_m = float(sensor_height_m)
@@ -221,6 +227,10 @@ class RosRecording:
             "tf_static": self.tf_static_topic,
         }
         notes["sensor_height_m"] = self.sensor_height_m
+        self._packets: PacketScans | None = None  # a LiDAR topic of raw packets, read through .packets
+        if self.lidar_topic is not None and self.topics[self.lidar_topic].msgtype in PACKET_TYPES:
+            self._packets = PacketScans(self.path, self.topics, self.lidar_topic, lidar_model)
+            notes["lidar_packets"] = self._packets.status()
         self._pose: _PoseResult | None = None
         self._scan_index: ScanIndex | None = None
         self._rows: dict[str, list[tuple]] = {}  # per topic, what the pass kept of each message, reading order
@@ -283,6 +293,8 @@ class RosRecording:
             raise IndexError(f"scan index {bad} is out of range: {self.path} has {n} scans on {self.lidar_topic}")
 
         def fetch(pos: int) -> Scan:
+            if self._packets is not None:
+                return self._packet_scan(pos, index)
             return self._decode_scan(*self._scan_message(pos, index), pos, index)
 
         if np.all(np.diff(idx) >= 0):
@@ -321,7 +333,8 @@ class RosRecording:
 
     def _no_lidar_message(self) -> str:
         return (
-            f"{self.path} has no sensor_msgs/PointCloud2 messages, so it has no LiDAR scans; its topics are "
+            f"{self.path} has no sensor_msgs/PointCloud2 messages (nor raw Velodyne, Hesai or Ouster packets), so it has "
+            "no LiDAR scans; its topics are "
             f"{self.topic_listing()}; pass --lidar-topic if the cloud is on one of them"
         )
 
@@ -348,6 +361,7 @@ class RosRecording:
             lidar = True
         topics = {t for t in topics if t not in self._rows}
         lidar = lidar and self._scan_index is None and self.has_lidar
+        lidar = lidar and not (self._packets is not None and self._packets.grouped)  # indexed by the packets' frame ids
         if not topics and not lidar:
             return
         rows: dict[str, tuple[list[int], list[tuple]]] = {t: ([], []) for t in topics}
@@ -395,7 +409,9 @@ class RosRecording:
     def _index(self) -> ScanIndex:
         """Log time, header stamp and frame of every scan, read from the raw header bytes (no point decoding)."""
         if self._scan_index is None:
-            if self.has_lidar:
+            if self.has_lidar and self._packets is not None and self._packets.grouped:
+                self._scan_index = self._packets.build_index(self._open, self._info.notes)
+            elif self.has_lidar:
                 self._collect(set(), lidar=True)
             else:
                 self._scan_index = make_scan_index([], [], [], [], None, self._info.notes)
@@ -490,6 +506,21 @@ class RosRecording:
             dec = pointcloud2_to_xyzi(msg, spec, drop_zero=self.drop_zero_points, transform=self._lidar_to_ego(frame))
         except InputFormatError as e:
             raise InputFormatError(f"{self.path}: PointCloud2 message {pos} on {self.lidar_topic}: {e}") from e
+        return self._scan(dec, pos, index)
+
+    def _packet_scan(self, pos: int, index: ScanIndex) -> Scan:
+        """Scan ``pos`` of a raw packet topic: decoded (:mod:`.packets`), then as a PointCloud2 scan."""
+        packets = self._packets
+        assert packets is not None  # only called for a packet topic
+        cloud, frame = packets.read(pos, index, self._scans)
+        dec = pointcloud2_to_xyzi(
+            cloud, packets.intensity(self.intensity_max), drop_zero=self.drop_zero_points, transform=self._lidar_to_ego(frame)
+        )
+        self._info.notes["lidar_packets"] = packets.note()
+        self._info.notes["intensity"] = packets.intensity(self.intensity_max).as_note()
+        return self._scan(dec, pos, index)
+
+    def _scan(self, dec: Any, pos: int, index: ScanIndex) -> Scan:
         st = self._stats
         st["decoded"] += 1
         st["empty"] += int(len(dec.points) == 0)

@@ -94,6 +94,12 @@ class ScanCursor:
         self.backend: Backend | None = None  # the open reader, kept across calls
         self._cursor: _Cursor | None = None
 
+    def reader(self) -> Backend:
+        """The open reader (opened on first use), for scans that are several messages (raw packets, :mod:`.packets`)."""
+        if self.backend is None:
+            self.backend = self._open()
+        return self.backend
+
     def message(self, pos: int, index: ScanIndex) -> tuple[Backend, RawMessage]:
         """The raw message of scan ``pos``: read at its location, or by moving the open reader forward."""
         if self.backend is None:

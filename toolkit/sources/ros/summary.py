@@ -90,6 +90,8 @@ def summarize_recording(path: str | Path, *, decode_scan: bool = True, **options
         scan["error"] = rec._no_lidar_message()
     out["scan"] = scan
     out["notes"] = {k: v for k, v in rec.info.notes.items()}
+    if rec.lidar_topic and "lidar_packets" in out["notes"]:
+        out["notes"]["packets"] = packets_line(out["notes"]["lidar_packets"], scan.get("error"))
     if rec.has_lidar and pose.get("topic") and scan.get("start_ns") is not None:
         # Ingest interpolates a pose at each scan stamp: both must be on one clock and overlap.
         lo, hi = max(scan["start_ns"], pose["start_ns"]), min(scan["end_ns"], pose["end_ns"])
@@ -131,8 +133,40 @@ def counts_line(listed: Mapping[str, TopicInfo], read: Mapping[str, int]) -> str
     return None if bad is None else f"the recording's message counts differ from its messages: {bad}; counted by a scan"
 
 
+def packets_line(status: Mapping[str, Any], error: str | None) -> str:
+    """One line on a raw packet LiDAR topic: decoded with which library (model, return mode), or why not."""
+    head = f"{status['topic']} holds raw {str(status['vendor']).capitalize()} packets ({status['type']})"
+    if error or not status.get("decoded"):
+        return f"{head}, not decoded: {error or status['verdict']}"
+    found = ", ".join(str(status[k]) for k in ("model", "return_mode", "udp_profile_lidar") if status.get(k))
+    return f"{head}, decoded to points with {status['decoder']}" + (f" ({found})" if found else "")
+
+
+def _ego_extent(pts: np.ndarray) -> dict | None:
+    if len(pts) == 0:
+        return None
+    return {"min": [round(float(v), 3) for v in pts[:, :3].min(0)], "max": [round(float(v), 3) for v in pts[:, :3].max(0)]}
+
+
+def _first_packet_scan(rec: RosRecording) -> dict:
+    """Scan 0 of a raw packet topic, decoded: its point count, frame and intensity normalisation."""
+    s = next(rec.read_scans(np.array([0])))
+    notes = rec.info.notes
+    frame = next(iter(notes.get("lidar_extrinsics", {})), None)
+    return {
+        "frame_id": frame,
+        "packets": {k: v for k, v in notes.get("lidar_packets", {}).items() if not k.startswith("beam_")},  # angles: in the notes
+        "points_kept": int(len(s.points)),
+        "intensity": notes.get("intensity"),
+        "extrinsics": notes.get("lidar_extrinsics", {}).get(frame) if frame else None,
+        "ego_extent_m": _ego_extent(s.points),
+    }
+
+
 def _first_scan(rec: RosRecording) -> dict:
     """Fields and sizes of scan 0 as stored, and its point count after decoding into the ego frame."""
+    if rec._packets is not None:
+        return _first_packet_scan(rec)
     be, raw = rec._scan_message(0, rec._index())
     msg = be.decode(raw)
     fields = [

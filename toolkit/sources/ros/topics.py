@@ -1,7 +1,8 @@
 """Which topics of a recording :class:`~.reader.RosRecording` reads, found by message type.
 
 Each role (IMU, GNSS, odometry) takes the busiest topic of its type unless one is given, which is then
-checked, the LiDAR the PointCloud2 topic with the largest clouds; the pose candidates are tried in the order NavSatFix, /tf, Odometry.
+checked, the LiDAR the PointCloud2 topic with the largest clouds (else a raw packet topic, :mod:`.packets`);
+the pose candidates are tried in the order NavSatFix, /tf, Odometry.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from pathlib import Path
 
 from ...errors import SourceError
 from .base import TopicInfo
+from .packets import PACKET_TYPES
 
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 NAVSATFIX = "sensor_msgs/msg/NavSatFix"
@@ -72,7 +74,13 @@ def pick_lidar(
     sample message per topic), then the most messages: a radar target list or a cluster cloud sends more,
     smaller clouds than the LiDAR. The choice and the alternatives go to ``notes["topic_choices"]["LiDAR"]``.
     """
-    if override is not None or len(points) < 2:
+    if override is not None:
+        if override in topics and topics[override].msgtype in PACKET_TYPES:  # raw packets, decoded (.packets)
+            return override
+        return pick_topic(path, topics, "LiDAR", {POINTCLOUD2}, override, notes)
+    if not any(i.msgtype == POINTCLOUD2 and i.count > 0 for i in topics.values()):
+        return pick_packets(path, topics, notes)
+    if len(points) < 2:
         return pick_topic(path, topics, "LiDAR", {POINTCLOUD2}, override, notes)
     cands = [i for i in topics.values() if i.msgtype == POINTCLOUD2 and i.count > 0]
     if not cands:
@@ -88,6 +96,15 @@ def pick_lidar(
         others = ", ".join(size(i) for i in ranked[1:])
         notes.setdefault("topic_choices", {})["LiDAR"] = f"{size(best)} chosen (most points per message) over {others}"
     return best.topic
+
+
+def pick_packets(path: Path, topics: Mapping[str, TopicInfo], notes: dict) -> str | None:
+    """The raw LiDAR packet topic (:data:`~.packets.PACKET_TYPES`) with the most messages, for a recording with
+    no PointCloud2; an Ouster driver's ``…imu_packets`` (the same message type) is not a LiDAR."""
+    cands = {
+        t: i for t, i in topics.items() if i.msgtype in PACKET_TYPES and i.count > 0 and "imu" not in t.rsplit("/", 1)[-1].lower()
+    }
+    return pick_topic(path, cands, "LiDAR", set(PACKET_TYPES), None, notes)
 
 
 def _tf_named(topics: Mapping[str, TopicInfo], name: str) -> str | None:
