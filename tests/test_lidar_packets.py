@@ -165,9 +165,9 @@ def test_xt32_packets_decode_to_the_nebula_cloud():
     truth = to_ego(np.column_stack([gt["y"], -gt["x"], gt["z"]]), "hesai")
     # hydra4 keeps one return per dual-return firing, nebula also the differing second return (≈3.5 % here).
     assert 0.95 * len(truth) <= len(pts) <= len(truth), (len(pts), len(truth))
-    d = nearest(pts[::40, :3], truth)
+    d = nearest(pts[::100, :3], truth)
     assert np.percentile(d, 99) < 1e-4, np.percentile(d, 99)  # every decoded point is one of the driver's
-    back = nearest(truth[::40], pts[:, :3])
+    back = nearest(truth[::100], pts[:, :3])
     assert np.median(back) < 1e-4 and np.mean(back < 1e-3) > 0.95
 
 

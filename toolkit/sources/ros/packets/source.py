@@ -158,7 +158,17 @@ class PacketScans:
 
     # -- reading one scan --------------------------------------------------------------------------
     def read(self, pos: int, index: ScanIndex, cursor: ScanCursor) -> tuple[CloudMessage, str]:
-        """Scan ``pos`` decoded: its points (sensor frame, raw intensity) as a cloud, and its frame."""
+        """Scan ``pos`` decoded: its points (sensor frame, raw intensity) as a cloud, and its frame; what a
+        decoder refuses is raised with the recording named."""
+        try:
+            return self._read(pos, index, cursor)
+        except SourceError as e:
+            text = str(e)
+            if text.startswith(str(self.path)):
+                raise
+            raise SourceError(f"{self.path}: {text}") from e
+
+    def _read(self, pos: int, index: ScanIndex, cursor: ScanCursor) -> tuple[CloudMessage, str]:
         if not self.grouped:
             be, raw = cursor.message(pos, index)
             msg = self._message(be, raw)

@@ -100,7 +100,9 @@ class VelodyneDecoder:
                 if self.model_flag is None
                 else f"check --lidar-model {self.model_flag}"
             )
-            raise SourceError(f"{self.topic}: velodyne-decoder cannot decode these packets ({e}); {hint}") from None
+            raise SourceError(
+                f"{self.topic}: velodyne-decoder cannot decode these packets ({str(e).strip().rstrip('.')}); {hint}"
+            ) from None
         return np.ascontiguousarray(pts[:, :4], dtype=np.float32)
 
     def note(self) -> dict:
