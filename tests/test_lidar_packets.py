@@ -269,3 +269,71 @@ def test_ingest_of_packets_without_poses_says_so(tmp_path):
     text = " ".join((run.stdout + run.stderr).split())
     assert "has no usable pose" in text and "LiDAR-only" in text, text
     assert "Traceback" not in text
+
+
+# -- topic choice and missing metadata, on the real packets re-recorded with rosbags' ROS 1 writer --------------------
+def rerecord_ouster(out: Path, keep_metadata: bool) -> Path:
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag1 import Writer
+
+    src = shared_path(*OUSTER)
+    with AnyReader([src]) as r, Writer(out) as w:
+        conns = {}
+        for c, t, raw in r.messages():
+            if c.topic.endswith("metadata") and not keep_metadata:
+                continue
+            if c.topic not in conns:
+                conns[c.topic] = w.add_connection(c.topic, c.msgtype, typestore=r.typestore)
+            w.write(conns[c.topic], t, raw)
+    return out
+
+
+def test_ouster_packets_without_metadata_are_refused(tmp_path):
+    need("ouster.sdk.core", "ouster-sdk, `pip install --no-deps ouster-sdk==1.0.1`")
+    bag = rerecord_ouster(tmp_path / "no_metadata.bag", keep_metadata=False)
+    with open_recording(bag) as rec:
+        assert rec.lidar_topic == "/os_node0/lidar_packets"
+        with pytest.raises(SourceError) as e:
+            rec.scan_times_ns()
+    assert "/os_node0/lidar_packets holds raw Ouster packets" in str(e.value) and "metadata" in str(e.value)
+    run = run_cli("inspect", str(bag))
+    assert "not decoded" in " ".join(run.stdout.split()) and "Traceback" not in run.stdout + run.stderr
+
+
+def test_lidar_topic_picks_packets_over_a_cloud(tmp_path):
+    """A recording with the driver's cloud and its packets: the cloud by default, the packets by --lidar-topic."""
+    need("velodyne_decoder", "topotraj[velodyne]")
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag1 import Writer
+
+    from topotraj.toolkit.sources.ros.packets.msgs import _typestore, deserialize
+
+    bag, pcd = bag_folder(VLP16)
+    gt = read_pcd(pcd)
+    ros1 = _typestore("ros1")
+    T = ros1.types
+    xyzi = np.column_stack([gt["x"], gt["y"], gt["z"], gt["intensity"].astype(np.float32)]).astype(np.float32)
+    fields = [
+        T["sensor_msgs/msg/PointField"](name=n, offset=4 * k, datatype=7, count=1)
+        for k, n in enumerate("x y z intensity".split())
+    ]
+    out = tmp_path / "both.bag"
+    with AnyReader([bag], default_typestore=_typestore("cdr")) as r, Writer(out) as w:
+        packets = w.add_connection("/velodyne_packets", "velodyne_msgs/msg/VelodyneScan", typestore=ros1)
+        points = w.add_connection("/velodyne_points", "sensor_msgs/msg/PointCloud2", typestore=ros1)
+        for c, t, raw in r.messages():
+            msg = deserialize(raw, c.msgtype, "cdr", "test")
+            header = T["std_msgs/msg/Header"](seq=0, stamp=msg.header.stamp, frame_id="velodyne")
+            scan = T["velodyne_msgs/msg/VelodyneScan"](header=header, packets=msg.packets)
+            w.write(packets, t, ros1.serialize_ros1(scan, "velodyne_msgs/msg/VelodyneScan"))
+            cloud = T["sensor_msgs/msg/PointCloud2"](
+                header=header, height=1, width=len(xyzi), fields=fields, is_bigendian=False, point_step=16,
+                row_step=16 * len(xyzi), data=xyzi.view(np.uint8).reshape(-1), is_dense=True,
+            )  # fmt: skip
+            w.write(points, t, ros1.serialize_ros1(cloud, "sensor_msgs/msg/PointCloud2"))
+    with open_recording(out) as rec:
+        assert rec.lidar_topic == "/velodyne_points" and "lidar_packets" not in rec.info.notes
+    with open_recording(out, SourceOptions(lidar_topic="/velodyne_packets")) as rec:
+        assert rec.lidar_topic == "/velodyne_packets" and rec.info.notes["lidar_packets"]["decoded"]
+        _, pts = last_scan(rec)
+    assert abs(len(pts) - len(gt)) <= 0.01 * len(gt)

@@ -76,8 +76,14 @@ def summarize_recording(path: str | Path, *, decode_scan: bool = True, **options
         "tf_static": rec.tf_static_topic,
     }
     out["pose"] = pose
-    scan: dict[str, Any] = {"topic": rec.lidar_topic, "count": len(rec.scan_times_ns()) if rec.has_lidar else 0}
-    if rec.has_lidar:
+    scan: dict[str, Any] = {"topic": rec.lidar_topic, "count": 0}
+    try:
+        scan["count"] = len(rec.scan_times_ns()) if rec.has_lidar else 0
+    except TopotrajError as e:  # raw packets that cannot be indexed (Ouster without its metadata): said, not fatal
+        if rec._packets is None:
+            raise
+        scan["error"] = str(e)
+    if rec.has_lidar and "error" not in scan:
         t = rec.scan_times_ns()
         if len(t):  # (none where the listed count was wrong)
             scan.update(_span(int(t.min()), int(t.max())))
@@ -86,7 +92,7 @@ def summarize_recording(path: str | Path, *, decode_scan: bool = True, **options
                 scan.update(_first_scan(rec))
             except TopotrajError as e:
                 scan["error"] = str(e)
-    else:
+    elif not rec.has_lidar:
         scan["error"] = rec._no_lidar_message()
     out["scan"] = scan
     out["notes"] = {k: v for k, v in rec.info.notes.items()}
@@ -135,9 +141,11 @@ def counts_line(listed: Mapping[str, TopicInfo], read: Mapping[str, int]) -> str
 
 def packets_line(status: Mapping[str, Any], error: str | None) -> str:
     """One line on a raw packet LiDAR topic: decoded with which library (model, return mode), or why not."""
+    if not status.get("decoded"):  # the verdict names the topic and says why
+        return f"not decoded: {status['verdict']}"
     head = f"{status['topic']} holds raw {str(status['vendor']).capitalize()} packets ({status['type']})"
-    if error or not status.get("decoded"):
-        return f"{head}, not decoded: {error or status['verdict']}"
+    if error:
+        return f"{head}, not decoded: {error}"
     found = ", ".join(str(status[k]) for k in ("model", "return_mode", "udp_profile_lidar") if status.get(k))
     return f"{head}, decoded to points with {status['decoder']}" + (f" ({found})" if found else "")
 

@@ -85,7 +85,7 @@ class PacketScans:
             )
         if self.kind.vendor == "ouster" and self.metadata_topic is None:
             return (
-                f"{self.topic} holds raw Ouster packets, but {self.path} has no std_msgs/String '…/metadata' topic with the "
+                f"{self.topic} holds raw Ouster packets, but the recording has no std_msgs/String '…/metadata' topic with the "
                 "sensor's JSON metadata, without which they cannot be decoded; record the driver's metadata topic too"
             )
         return None
@@ -93,7 +93,7 @@ class PacketScans:
     def _check(self) -> None:
         problem = self.problem()
         if problem is not None:
-            raise SourceError(problem)
+            raise SourceError(f"{self.path}: {problem}")
 
     def decoder(self, be: Backend) -> Any:
         """The vendor decoder (built on first use; Ouster's from the metadata message, read through ``be``)."""
