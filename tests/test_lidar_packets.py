@@ -337,3 +337,46 @@ def test_lidar_topic_picks_packets_over_a_cloud(tmp_path):
         assert rec.lidar_topic == "/velodyne_packets" and rec.info.notes["lidar_packets"]["decoded"]
         _, pts = last_scan(rec)
     assert abs(len(pts) - len(gt)) <= 0.01 * len(gt)
+
+
+def test_ros2_mcap_and_ouster_sensor_msgs_names(tmp_path):
+    """The real packets re-recorded with rosbags' ROS 2 writer: VLP-16 scans in an MCAP bag folder (its indexed
+    first pass reads only each scan's header), and the Ouster packets as ROS 2 ouster-ros names them."""
+    need("velodyne_decoder", "topotraj[velodyne]")
+    need("ouster.sdk.core", "ouster-sdk, `pip install --no-deps ouster-sdk==1.0.1`")
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from topotraj.toolkit.sources.ros.packets.msgs import _typestore
+
+    cdr = _typestore("cdr")
+    bag, _ = bag_folder(VLP16)
+    out = tmp_path / "vlp16_mcap"
+    with AnyReader([bag], default_typestore=cdr) as r, Writer(out, version=8, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection("/velodyne_packets", "velodyne_msgs/msg/VelodyneScan", typestore=cdr)
+        for _, t, raw in r.messages():
+            w.write(conn, t, raw)
+    with open_recording(bag) as a, open_recording(out) as b:
+        assert b.kind == "rosbag2-mcap"
+        np.testing.assert_array_equal(a.scan_times_ns(), b.scan_times_ns())
+        np.testing.assert_array_equal(last_scan(a)[1], last_scan(b)[1])
+
+    src = shared_path(*OUSTER)
+    out = tmp_path / "ouster_ros2"
+    names = {
+        "/os_node0/lidar_packets": "/ouster/lidar_packets",
+        "/os_node0/imu_packets": "/ouster/imu_packets",
+        "/os_node0/metadata": "/ouster/metadata",
+    }
+    with AnyReader([src]) as r, Writer(out, version=8) as w:
+        conns = {}
+        for c, t, raw in r.messages():
+            msg = r.deserialize(raw, c.msgtype)
+            typ = "std_msgs/msg/String" if c.topic.endswith("metadata") else "ouster_sensor_msgs/msg/PacketMsg"
+            if c.topic not in conns:
+                conns[c.topic] = w.add_connection(names[c.topic], typ, typestore=cdr)
+            ros2 = cdr.types[typ](data=msg.data) if typ.startswith("std") else cdr.types[typ](buf=msg.buf)
+            w.write(conns[c.topic], t, cdr.serialize_cdr(ros2, typ))
+    with open_recording(src) as a, open_recording(out) as b:
+        assert b.lidar_topic == "/ouster/lidar_packets" and b.info.notes["lidar_packets"]["metadata_topic"] == "/ouster/metadata"
+        np.testing.assert_array_equal(last_scan(a)[1], last_scan(b)[1])
