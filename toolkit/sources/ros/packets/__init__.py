@@ -2,17 +2,17 @@
 
 Drivers often record the sensor's UDP packets instead of point clouds. A packet topic is the LiDAR source
 of a recording when it has no ``sensor_msgs/PointCloud2`` topic, or when ``--lidar-topic`` names it
-(:mod:`..topics`). Each vendor's decoder is a well-kept library from the package index, installed with an
-optional extra and imported only when a packet topic is decoded (:func:`require`):
+(:mod:`..topics`). Each vendor's decoder is a library from the package index, installed as the table says
+and imported only when a packet topic is decoded (:func:`require`):
 
-===================================== ========= ================ =================== ====================
-message type                          vendor    library          extra               one scan is
-===================================== ========= ================ =================== ====================
-``velodyne_msgs/msg/VelodyneScan``    Velodyne  velodyne-decoder ``topotraj[velodyne]`` one message
-``pandar_msgs/msg/PandarScan``        Hesai     hydra4           ``topotraj[hesai]``  one message
-``ouster_ros/msg/PacketMsg``          Ouster    ouster-sdk       see :mod:`.ouster`  packets of one frame id
-``ouster_sensor_msgs/msg/PacketMsg``  Ouster    ouster-sdk       see :mod:`.ouster`  packets of one frame id
-===================================== ========= ================ =================== ====================
+====================================  ========  ================  ======================  =======================
+message type                          vendor    library           install                 one scan is
+====================================  ========  ================  ======================  =======================
+``velodyne_msgs/msg/VelodyneScan``    Velodyne  velodyne-decoder  ``topotraj[velodyne]``  one message
+``pandar_msgs/msg/PandarScan``        Hesai     hydra4            ``topotraj[hesai]``     one message
+``ouster_ros/msg/PacketMsg``          Ouster    ouster-sdk        ``--no-deps``, below    packets of one frame id
+``ouster_sensor_msgs/msg/PacketMsg``  Ouster    ouster-sdk        ``--no-deps``, below    packets of one frame id
+====================================  ========  ================  ======================  =======================
 
 ROS 1 names (``velodyne_msgs/VelodyneScan``) are the same types (:func:`~..base.normalize_msgtype`).
 Decoded points are in the sensor's own frame, x forward, y left, z up (each module says how its library's
