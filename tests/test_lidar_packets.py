@@ -331,8 +331,12 @@ def test_lidar_topic_picks_packets_over_a_cloud(tmp_path):
                 row_step=16 * len(xyzi), data=xyzi.view(np.uint8).reshape(-1), is_dense=True,
             )  # fmt: skip
             w.write(points, t, ros1.serialize_ros1(cloud, "sensor_msgs/msg/PointCloud2"))
-    with open_recording(out) as rec:
+    with open_recording(out, SourceOptions(lidar_model="VLP-16")) as rec:
         assert rec.lidar_topic == "/velodyne_points" and "lidar_packets" not in rec.info.notes
+        assert (
+            rec.info.notes["lidar_model"]
+            == "--lidar-model VLP-16 not used: the LiDAR topic /velodyne_points is not raw Velodyne packets"
+        )
     with open_recording(out, SourceOptions(lidar_topic="/velodyne_packets")) as rec:
         assert rec.lidar_topic == "/velodyne_packets" and rec.info.notes["lidar_packets"]["decoded"]
         _, pts = last_scan(rec)

@@ -231,6 +231,10 @@ class RosRecording:
         if self.lidar_topic is not None and self.topics[self.lidar_topic].msgtype in PACKET_TYPES:
             self._packets = PacketScans(self.path, self.topics, self.lidar_topic, lidar_model)
             notes["lidar_packets"] = self._packets.status()
+        if lidar_model is not None and (self._packets is None or self._packets.kind.vendor != "velodyne"):
+            notes["lidar_model"] = (
+                f"--lidar-model {lidar_model} not used: the LiDAR topic {self.lidar_topic} is not raw Velodyne packets"
+            )
         self._pose: _PoseResult | None = None
         self._scan_index: ScanIndex | None = None
         self._rows: dict[str, list[tuple]] = {}  # per topic, what the pass kept of each message, reading order
