@@ -6,7 +6,7 @@ import functools
 import math
 import sys
 from pathlib import Path
-from typing import Callable, Iterable, NoReturn, TypeVar
+from typing import Any, Callable, Iterable, NoReturn, TypeVar
 
 import typer
 from rich.console import Console
@@ -81,3 +81,10 @@ def user_errors(fn: F) -> F:
 IMAGE_CHOICES = ("png", "jpeg")
 """``--image`` of eval/predict's MCAP export: encodings of ``toolkit.export.foxglove.IMAGE_FORMATS`` that Foxglove's
 Image panel shows (written out so the CLI need not import the exporter to check the flag)."""
+
+
+def store_samples(store: Any) -> tuple[str, dict, int]:
+    """(name, attributes, samples) of a ``ShardStore`` for :func:`topotraj.toolkit.verdict.require_samples`
+    (an unlabelled store has 0 samples)."""
+    attrs = dict(store.attrs)
+    return store.name, attrs, len(store) if attrs.get("labelled") else 0

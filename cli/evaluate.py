@@ -189,6 +189,9 @@ def eval_command(
     from topotraj.toolkit.eval.evaluate import EvalConfig, PerturbMode, find_eval_stores
     from topotraj.toolkit.eval.metrics import Variant
     from topotraj.toolkit.eval.report import build_report
+    from topotraj.toolkit.verdict import require_samples
+
+    from ._common import store_samples
 
     names = [n for s in split or [] for n in s.split(",") if n]
     config = EvalConfig(
@@ -199,6 +202,7 @@ def eval_command(
         perturb_mode=cast(PerturbMode, perturb_mode),  # checked above
     )
     stores = find_eval_stores(data, names or None)
+    require_samples(str(data), [store_samples(s) for s in stores], "eval")
     sets = list(overrides or [])
     predictors = [open_predictor(m, device, batch_size, sets, seed) for m in model]
     if sets and not any(p.name in GENERATIVE for p in predictors):

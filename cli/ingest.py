@@ -153,6 +153,11 @@ def ingest_command(
             _note(r),
         )
     console.print(table)
+    from .inspect_cmd import print_verdict
+
+    for o in outcomes:  # one verdict per recording, in the order given
+        v = o.verdict or {"usable": False, "reasons": [getattr(o, "message", "it was not ingested")], "hint": None}
+        print_verdict(v, Path(o.source).name)
     if failures:
         fail(f"{len(failures)} of {len(sources)} recording(s) failed (listed above); {len(results)} ingested into {out}")
 
@@ -193,9 +198,18 @@ def label_command(
     stores = find_stores(data_loc)
     if not stores:
         fail(f"{data} holds no shard stores (*.zarr); run topotraj ingest first")
+    counts = []
     for path in stores:
         with stage_bars(path.name) as progress:
             n = relabel_store(
                 path, topomap, keyframe_spacing_m=keyframe_spacing, include_current=include_current, progress=progress
             )
         console.print(f"{path.name}: {n} samples labelled against {map_path.name}")
+        counts.append(n)
+    if sum(counts) == 0:
+        from topotraj.toolkit.shards.store import ShardStore
+        from topotraj.toolkit.verdict import require_samples
+
+        from ._common import store_samples
+
+        require_samples(data, [store_samples(ShardStore(p)) for p in stores], "label")

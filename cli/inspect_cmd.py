@@ -121,25 +121,90 @@ def inspect_map(path: Path) -> bool:
     return not problems
 
 
-def inspect_recording(path: Path) -> bool:
-    """Print what a recording holds; False (exit 1) where part of it is lost (a cut-off or corrupt MCAP)."""
+def _when(t_ns: int | None) -> str:
+    """ "2015-05-21 19:11:38.039 (1432235498.039089918 s)"; "-" for none."""
+    import numpy as np
+
+    if t_ns is None:
+        return "-"
+    return f"{str(np.datetime64(int(t_ns), 'ns')).replace('T', ' ')[:23]} ({int(t_ns) // 10**9}.{int(t_ns) % 10**9:09d} s)"
+
+
+def _size(n: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n} B" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024  # type: ignore[assignment]
+    return f"{n} B"  # pragma: no cover - the loop returns
+
+
+def _header(rows: list[tuple[str, str]]) -> None:
+    """The key: value block at the top of a recording's summary (as ``ros2 bag info`` / ``mcap info``)."""
+    width = max(len(k) for k, _ in rows) + 1
+    for key, value in rows:
+        console.print(escape(f"{key + ':':<{width}} {value}"), soft_wrap=True, highlight=False)
+
+
+def print_verdict(v: dict, name: str | None = None) -> None:
+    """The verdict line (green yes, red no) of a recording; ``name`` prefixes it (ingest: one per recording)."""
+    from topotraj.toolkit.verdict import Verdict
+
+    line = Verdict(**v).line()
+    style = "green" if v["usable"] else "red"
+    head = f"{name}: " if name else ""
+    console.print(f"[bold {style}]{escape(head + line)}[/]", soft_wrap=True, highlight=False)
+
+
+def inspect_recording(path: Path, as_json: bool = False) -> bool:
+    """Print what a recording holds and the training verdict; False (exit 1) where part of it is lost (a
+    cut-off or corrupt MCAP). ``as_json``: the summary as one JSON object instead."""
     import numpy as np
 
     from topotraj.toolkit.sources import SourceOptions, open_recording
+    from topotraj.toolkit.sources.facts import recording_facts
+    from topotraj.toolkit.verdict import verdict
 
     rec = open_recording(path, SourceOptions(salvage=True))  # shown as far as it is readable
     if rec.info.kind.startswith(("mcap", "rosbag")):
-        return inspect_ros(path)
+        return inspect_ros(path, as_json)
     track = rec.pose_track()
     scans = rec.scan_times_ns()
+    found = verdict(recording_facts(rec, track=track)).to_dict()
+    first = next(rec.read_scans(np.array([0]))) if len(scans) else None
+    if as_json:
+        blob = {
+            "path": str(path),
+            "format": rec.info.kind,
+            "poses": len(track),
+            **({"start_ns": int(track.t_ns[0]), "end_ns": int(track.t_ns[-1])} if len(track) else {}),
+            "crs": track.crs,
+            "heading_source": track.heading_source,
+            "scans": len(scans),
+            "first_scan_points": None if first is None else len(first.points),
+            "notes": rec.info.notes,
+            "verdict": found,
+        }
+        console.print_json(json.dumps(blob, default=str))
+        return True
+    size = sum(int(f.get("bytes", 0)) for f in rec.info.files)
+    _header(
+        [
+            ("path", str(path)),
+            ("format", rec.info.kind),
+            ("duration", f"{(track.t_ns[-1] - track.t_ns[0]) / 1e9:.1f} s" if len(track) else "-"),
+            ("start", _when(int(track.t_ns[0]) if len(track) else None)),
+            ("end", _when(int(track.t_ns[-1]) if len(track) else None)),
+            ("size", f"{_size(size)} in {len(rec.info.files)} files" if rec.info.files else "-"),
+        ]
+    )
     console.print(
         f"recording {escape(str(path))} ({rec.info.kind}): {len(track)} poses, {_span(track.t_ns)}, {track.crs}, "
         f"heading from {track.heading_source}; {len(scans)} LiDAR scans"
     )
-    if len(scans):
-        scan = next(rec.read_scans(np.array([0])))
-        console.print(f"first scan: {len(scan.points)} points (ego frame x, y, z, intensity)")
+    if first is not None:
+        console.print(f"first scan: {len(first.points)} points (ego frame x, y, z, intensity)")
     console.print(escape(json.dumps(rec.info.notes)))
+    print_verdict(found)
     return True
 
 
@@ -171,28 +236,110 @@ def _ros_notes(info: dict) -> list[str]:
     return lines
 
 
-def inspect_ros(path: Path) -> bool:
+USE_NAMES = {"lidar": "LiDAR", "pose": "poses", "imu": "IMU (heading)", "tf": "tf (poses)", "tf_static": "tf_static (extrinsics)"}
+"""The summary's ``uses`` keys as the topic table names them."""
+
+
+def topic_uses(info: dict) -> dict[str, str]:
+    """Topic → what ingest would use it for (LiDAR, poses, IMU, tf, tf_static) or why it is unused."""
+    from topotraj.toolkit.verdict import LASERSCAN, raw_packet_reason
+
+    out: dict[str, list[str]] = {}
+    for key, topic in info["uses"].items():
+        if topic and not (key == "tf" and info["uses"].get("pose") == topic):
+            out.setdefault(topic, []).append(USE_NAMES[key])
+    uses = {t: ", ".join(v) for t, v in out.items()}
+    for t in info["topics"]:
+        if t["topic"] in uses:
+            continue
+        packets = raw_packet_reason(t["type"] or "")
+        if packets:
+            uses[t["topic"]] = "unused: raw packets, " + packets.split("; ")[-1]
+        elif t["type"] == LASERSCAN:
+            uses[t["topic"]] = "unused: a 2-D laser scan"
+        else:
+            uses[t["topic"]] = "unused"
+    return uses
+
+
+def _scan_line(scan: dict) -> str:
+    """The LiDAR in one line: topic, scans, layout of the first one, points kept, extrinsics, extent."""
+    if scan.get("topic") is None or "error" in scan and "fields" not in scan:
+        return "none — " + str(scan.get("error", "no LiDAR topic"))
+    parts = [f"{scan['topic']}: {scan['count']} scans" + (f" over {scan['duration_s']:.1f} s" if scan.get("duration_s") else "")]
+    if "fields" in scan:
+        parts.append(
+            f"first: frame {scan['frame_id']}, {scan['height']}×{scan['width']}, point_step {scan['point_step']}, "
+            f"fields {' '.join(f['name'] + ':' + f['datatype'] for f in scan['fields'])}; "
+            f"{scan['points_in_message']} points, {scan['points_kept']} kept"
+        )
+        ext = scan.get("extrinsics") or {}
+        if ext:
+            parts.append(
+                f"extrinsics {ext.get('applied', ext.get('source'))}, vehicle frame {ext.get('vehicle_frame')}, "
+                f"z shift {ext.get('z_shift_m')} m"
+            )
+        box = scan.get("ego_extent_m")
+        if box:
+            parts.append(f"ego extent min {box['min']} max {box['max']} m")
+    if scan.get("error"):
+        parts.append(f"error: {scan['error']}")
+    return "; ".join(parts)
+
+
+def _pose_line(pose: dict) -> str:
+    if pose.get("topic") is None:
+        return "none — " + str(pose.get("error", ""))
+    return (
+        f"{pose['topic']} ({pose['kind']}): {pose['count']} poses over {pose['duration_s']:.1f} s, {pose['crs']}, "
+        f"heading from {pose['heading_source']}, vehicle frame {pose['vehicle_frame']}"
+    )
+
+
+def inspect_ros(path: Path, as_json: bool = False) -> bool:
+    """An MCAP file or ROS bag: a header (path, format, duration, start, end, size), the table of topics
+    (type, count, rate, what ingest uses it for), how it was read, the LiDAR and the pose, and the verdict."""
     from topotraj.toolkit.sources.ros.summary import summarize_recording
 
     info = summarize_recording(path, salvage=True)
+    if as_json:
+        console.print_json(json.dumps(info, default=str))
+        return not info["notes"].get("salvaged")
+    _header(
+        [
+            ("path", str(path)),
+            ("format", info["format"]),
+            ("duration", "-" if info["duration_s"] is None else f"{info['duration_s']:.3f} s"),
+            ("start", _when(info["start_ns"])),
+            ("end", _when(info["end_ns"])),
+            ("size", f"{_size(info['size_bytes'])} in {len(info['files'])} files"),
+            ("messages", str(info["message_count"])),
+        ]
+    )
     t = Table(title=escape(_ros_title(info, path.name)))
-    for col in ("topic", "type", "count", "span (s)", "ingest uses as"):
+    for col in ("topic", "type", "count", "rate (Hz)", "span (s)", "ingest uses it for"):
         t.add_column(col)
-    uses = {v: k for k, v in info["uses"].items() if v}
+    uses = topic_uses(info)
     for topic in info["topics"]:
+        rate = topic.get("rate_hz")
         t.add_row(
             escape(topic["topic"]),
             escape(topic["type"] or "no schema"),
             str(topic["count"]),
+            "-" if rate is None else f"{rate:.1f}",
             _seconds(topic["duration_s"], 2),
-            uses.get(topic["topic"], ""),
+            escape(uses.get(topic["topic"], "")),
         )
+    for topic, skipped in (info["notes"].get("skipped_topics") or {}).items():
+        t.add_row(escape(topic), escape(skipped["type"]), str(skipped["count"]), "-", "-", "skipped: definition unreadable")
     console.print(t)
     for line in _ros_notes(info):
         console.print(escape(line), soft_wrap=True)  # one line each, however long
-    for key in ("scan", "pose"):
-        if info.get(key):
-            console.print(f"[bold]{key}:[/] " + escape(json.dumps(info[key], default=str)))
+    for skipped in (info["notes"].get("skipped_topics") or {}).values():
+        console.print(escape(f"skipped: {skipped['reason']}"), soft_wrap=True)
+    console.print(f"[bold]scan:[/] {escape(_scan_line(info['scan']))}", soft_wrap=True, highlight=False)
+    console.print(f"[bold]pose:[/] {escape(_pose_line(info['pose']))}", soft_wrap=True, highlight=False)
+    print_verdict(info["verdict"])
     return not info["notes"].get("salvaged")
 
 
@@ -277,6 +424,9 @@ def inspect_command(
         help="Stores: read every chunk of every array and check checksums, shapes, dtypes and attributes. "
         "Run folders: every checkpoint's checksums and weights, run.json, config.toml, log.csv.",
     ),
+    as_json: bool = typer.Option(
+        False, "--json", help="Recordings: print the summary (topics, LiDAR, pose, notes, verdict) as one JSON object."
+    ),
     storage_options: Optional[List[str]] = storage_option_flag(),
 ) -> None:
     """Summarise a store, a map, a recording or a run folder and validate it (its schema; --verify: every byte)."""
@@ -305,6 +455,14 @@ def inspect_command(
     ok = True
     if path.name.endswith(PARTIAL_SUFFIX) and path.is_dir():
         fail(describe_partial(path))
+    recording = not (
+        is_run_folder(path)
+        or (path.suffix in (".geojson", ".json") and path.is_file())
+        or (path / "zarr.json").is_file()
+        or (path.is_dir() and any(path.glob("*.zarr*")))
+    )
+    if as_json and not recording:
+        fail(f"--json prints the summary of a recording; {path} is a store, a map or a run folder")
     if is_run_folder(path):
         ok = inspect_run(path, verify)
     elif path.suffix in (".geojson", ".json") and path.is_file():
@@ -326,6 +484,6 @@ def inspect_command(
                 out = preview if len(stores) == 1 else preview.with_name(f"{preview.stem}-{p.name[:-5]}{preview.suffix}")
                 console.print(f"preview: {write_preview(p, out, samples)}")
     else:
-        ok = inspect_recording(path)
+        ok = inspect_recording(path, as_json)
     if not ok:
         raise typer.Exit(1)

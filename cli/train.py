@@ -73,11 +73,24 @@ def train_command(
     cfg = load_config(config, sets)
     data_locs = [location(d, storage_options, cache_dir, cache_size) for d in data]
     val_locs = [location(v, storage_options, cache_dir, cache_size) for v in val or []]
+    refuse_no_samples(data_locs)
     req = TrainRequest(data=data_locs, out=out, cfg=cfg, val=val_locs, resume=resume, device=device, until_epoch=until)
     try:
         train_with_bars(req)
     except TrainingInterrupted as e:  # 130 for SIGINT, 143 for SIGTERM, as a shell reports a signal
         fail(str(e), 128 + e.signum if e.signum else 1)
+
+
+def refuse_no_samples(data_locs: list) -> None:
+    """Stop before torch starts where the training stores hold no sample, with the verdict on each."""
+    from topotraj.toolkit.shards.store import ShardStore, find_stores
+    from topotraj.toolkit.verdict import require_samples
+
+    from ._common import store_samples
+
+    paths = [p for d in data_locs for p in find_stores(d)]
+    if paths:
+        require_samples(", ".join(str(d) for d in data_locs), [store_samples(ShardStore(p)) for p in paths], "train")
 
 
 def train_with_bars(req: TrainRequest) -> TrainResult:

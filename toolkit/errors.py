@@ -29,6 +29,10 @@ class StoreError(TopotrajError):
     """A shard store is missing, incomplete or has a schema version this tool does not know."""
 
 
+class NoSamplesError(StoreError):
+    """Stores hold no usable sample (unlabelled, too short, no LiDAR…): eval, label and train say why."""
+
+
 class ConfigError(TopotrajError):
     """A configuration value is inconsistent (e.g. a grid whose extent is not a multiple of its cell)."""
 

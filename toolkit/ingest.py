@@ -45,8 +45,10 @@ from .shards.store import (
     write_arrays,
 )
 from .sources import Recording, SourceOptions, open_recording
+from .sources.facts import recording_facts
 from .sources.sync import DEFAULT_MAX_GAP_NS, scan_aligned
 from .track import NONFINITE_NOTE, PoseTrack
+from .verdict import Verdict, store_facts, verdict
 from .version import TOOL_VERSION
 
 
@@ -69,6 +71,7 @@ class IngestResult:
     samples: int
     skipped: bool
     stats: dict
+    verdict: dict | None = None  # usable for training, and why not (toolkit/verdict.py, Verdict.to_dict)
 
 
 def _stores_attrs(
@@ -290,7 +293,7 @@ def _ingest_into(
     with store_lock(final):  # two ingests into one -o: the second stops at once
         recover_store(final)
         if is_complete(final) and not options.overwrite:
-            return IngestResult(str(source_path), final, int(_count(final)), True, {})
+            return IngestResult(str(source_path), final, int(_count(final)), True, {}, _store_verdict(final))
         lidar = options.lidar and rec.has_lidar
         if lidar:
             track, scans = scan_aligned_track(rec)
@@ -338,7 +341,37 @@ def _ingest_into(
                     "and rerunning the same ingest resumes there",
                 )
             raise
-        return IngestResult(str(source_path), final, int(stats.get("samples", 0)), False, stats)
+        found = recording_facts(
+            rec,
+            params=options.labels,
+            lidar=options.lidar,
+            track=track,
+            keyframes=len(keyframes),
+            labelled=topomap is not None,
+            samples=int(stats.get("samples", 0)) if labels is not None else None,
+            drops=stats,
+        )
+        return IngestResult(str(source_path), final, int(stats.get("samples", 0)), False, stats, verdict(found).to_dict())
+
+
+def _store_verdict(path: Any) -> dict | None:
+    """The verdict on a complete store from its attributes (a skipped store: its recording is not read)."""
+    try:
+        g = open_group(path, mode="r")
+        return verdict(store_facts(dict(g.attrs), _count(path))).to_dict()
+    except Exception:  # the verdict is a summary: a store that cannot be read says so when it is used
+        return None
+
+
+def failure_verdict(source: Path | str, options: IngestOptions, error: str) -> dict:
+    """The verdict on a recording whose ingest failed: the facts of the recording where it opens (no pose
+    source, no LiDAR, raw packets, clocks…), the error itself where none of them explains it."""
+    try:
+        rec = open_recording(source, options.source_options)
+        found = recording_facts(rec, params=options.labels, lidar=options.lidar, error=error)
+    except RECORDING_ERRORS:
+        return Verdict(False, [error]).to_dict()
+    return verdict(found).to_dict()
 
 
 def _count(path: Any) -> int:
@@ -350,6 +383,7 @@ def _count(path: Any) -> int:
 class IngestFailure:
     source: str
     message: str
+    verdict: dict | None = None
 
 
 RECORDING_ERRORS = (TopotrajError, OSError)
@@ -365,7 +399,7 @@ def _check_sources(sources: list[Path], options: IngestOptions) -> list[IngestFa
         try:
             name = open_recording(s, options.source_options).info.name
         except RECORDING_ERRORS as e:
-            out.append(IngestFailure(str(s), str(e)))
+            out.append(IngestFailure(str(s), str(e), Verdict(False, [str(e)]).to_dict()))
             continue
         if name in taken:
             out.append(
@@ -390,7 +424,7 @@ def _ingest_one(source, out_dir, topomap, options, sink) -> IngestResult | Inges
     try:
         return ingest_recording(source, out_dir, topomap, options, report)
     except RECORDING_ERRORS as e:
-        return IngestFailure(str(source), str(e))
+        return IngestFailure(str(source), str(e), failure_verdict(source, options, str(e)))
 
 
 INGEST_BASE_BYTES = 320 * 1024**2

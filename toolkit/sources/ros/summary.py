@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 
 from ...errors import TopotrajError
+from ...verdict import verdict
+from ..facts import recording_facts
 from .base import TopicInfo
 from .counts import count_mismatch
 from .pointcloud2 import POINTFIELD_NAMES, cloud_fields
@@ -24,6 +26,13 @@ def _span(t0: int | None, t1: int | None) -> dict:
     if t0 is None or t1 is None:
         return {"start_ns": None, "end_ns": None, "duration_s": None}
     return {"start_ns": int(t0), "end_ns": int(t1), "duration_s": round((t1 - t0) / 1e9, 6)}
+
+
+def _rate(count: int, t0: int | None, t1: int | None) -> float | None:
+    """Messages per second over a topic's span ((count − 1) / span), None for fewer than 2 or no span."""
+    if count < 2 or t0 is None or t1 is None or t1 <= t0:
+        return None
+    return round((count - 1) / ((t1 - t0) / 1e9), 3)
 
 
 def summarize_recording(path: str | Path, *, decode_scan: bool = True, **options: Any) -> dict:
@@ -45,16 +54,19 @@ def summarize_recording(path: str | Path, *, decode_scan: bool = True, **options
     for name, info in sorted(rec.topics.items()):
         span = spans.get(name)
         t0, t1, seen = (span[0], span[1], span[2]) if span else (None, None, 0)
-        topics.append({"topic": name, "type": info.msgtype, "count": int(seen), **_span(t0, t1)})
+        topics.append({"topic": name, "type": info.msgtype, "count": int(seen), **_span(t0, t1), "rate_hz": _rate(seen, t0, t1)})
     all_t = [v for s in spans.values() for v in s[:2]]
     out: dict[str, Any] = {
         "path": str(rec.path),
         "format": rec.kind,
+        "files": [str(p) for p in rec._files],
+        "size_bytes": int(sum(p.stat().st_size for p in rec._files if p.is_file())),
         "message_count": int(sum(s[2] for s in spans.values())),
         **_span(min(all_t) if all_t else None, max(all_t) if all_t else None),
         "topics": topics,
     }
     pose: dict[str, Any]
+    track = None
     try:
         track = rec.pose_track()
         pose = {
@@ -100,6 +112,8 @@ def summarize_recording(path: str | Path, *, decode_scan: bool = True, **options
     counts = counts_line(rec.topics, {t["topic"]: t["count"] for t in topics})
     if counts:
         out["notes"]["counts"] = counts
+    facts = recording_facts(rec, track=track, check_plane=decode_scan and not scan.get("error"))
+    out["verdict"] = verdict(facts).to_dict()
     return out
 
 
