@@ -58,6 +58,12 @@ def ingest_command(
     intensity_max: Optional[float] = typer.Option(
         None, "--intensity-max", callback=positive, help="MCAP/bag: sensor intensity that maps to 1.0 (default per sensor)."
     ),
+    time_source: str = typer.Option(
+        "header",
+        "--time-source",
+        help="MCAP/bag: time scans and poses by their header stamps (header) or by the recording's log time (log), "
+        "for sensors stamped on clocks that do not overlap.",
+    ),
     salvage: bool = typer.Option(
         False,
         "--salvage",
@@ -92,6 +98,8 @@ def ingest_command(
             f"{remote_recs[0]}: recordings are read from a local or shared file system for now (stores may be on object "
             "storage); copy it to a local folder first"
         )
+    if time_source not in ("header", "log"):
+        fail(f"--time-source must be header or log (got {time_source!r})")
     map_paths = map_paths or []
     if len(map_paths) not in (0, 1, len(sources)):
         fail(
@@ -123,6 +131,7 @@ def ingest_command(
             frame=frame,
             intensity_max=intensity_max,
             salvage=salvage,
+            time_source=time_source,
         ),
     )
     runner = make_engine(engine, workers, ray_address)

@@ -184,7 +184,7 @@ def inspect_recording(path: Path, as_json: bool = False) -> bool:
             "notes": rec.info.notes,
             "verdict": found,
         }
-        console.print_json(json.dumps(blob, default=str))
+        typer.echo(json.dumps(blob, indent=2, default=str))
         return True
     size = sum(int(f.get("bytes", 0)) for f in rec.info.files)
     _header(
@@ -303,7 +303,7 @@ def inspect_ros(path: Path, as_json: bool = False) -> bool:
 
     info = summarize_recording(path, salvage=True)
     if as_json:
-        console.print_json(json.dumps(info, default=str))
+        typer.echo(json.dumps(info, indent=2, default=str))
         return not info["notes"].get("salvaged")
     _header(
         [

@@ -157,8 +157,9 @@ def _check_track(source_path: Path, rec, track: PoseTrack, scans: np.ndarray | N
             clocks = clock_mismatch(span, (int(pose_t[0]), int(pose_t[-1]))) if span else None
             if clocks:
                 raise SourceError(
-                    f"{source_path}: {clocks}; record the LiDAR and the poses on one clock (use_sim_time for every "
-                    "node or for none), or pass --pose-topic with a pose topic stamped on the LiDAR's clock"
+                    f"{source_path}: {clocks}; pass --time-source log to time scans and poses by the recording's log "
+                    "time, or record the LiDAR and the poses on one clock (use_sim_time for every node or for none), "
+                    "or pass --pose-topic with a pose topic stamped on the LiDAR's clock"
                 )
         what = "usable poses" if scans is None else "scans with a pose"
         raise StoreError(f"{source_path}: only {min(usable, len(track))} {what}; nothing to ingest")

@@ -35,6 +35,10 @@ transform from any other frame is a sensor-to-sensor mounting, not the vehicle's
 PLANE_TOLERANCE_M = 0.03
 """A cloud whose points (99th percentile) lie within this of one plane is a 2-D scan."""
 
+STATIONARY_S = 5.0
+"""A drive that lasts at least this long (s) and never moves one keyframe spacing is a stationary vehicle; a
+shorter one is a drive too short (a fraction of a second of a moving car)."""
+
 CONSTANT_M, CONSTANT_RAD = 0.01, 1e-3
 """A pose track that moves less than this (position, yaw) over its whole length is constant."""
 
@@ -94,7 +98,7 @@ class RecordingFacts:
         laser_scans: sensor_msgs/LaserScan topics (2-D scans, not read).
         planar: the LiDAR's points all lie in one plane (a sentence saying so), or None.
         packets: (topic, message type) of raw LiDAR packet topics (not decoded).
-        keyframes: keyframes of the drive; travel_m: its path length, m.
+        keyframes: keyframes of the drive; travel_m: its path length, m; duration_s: how long its poses last, s.
         labelled: a map was given (True), not (False), or labelling was not asked (None: inspect).
         samples: samples labelled (None: not labelled).
         drops: the label statistics (``dropped_short_future``, ``samples_without_scan``, …) of a labelled drive.
@@ -114,6 +118,7 @@ class RecordingFacts:
     packets: tuple[tuple[str, str], ...] = ()
     keyframes: int | None = None
     travel_m: float | None = None
+    duration_s: float | None = None
     labelled: bool | None = None
     samples: int | None = None
     drops: dict[str, Any] = field(default_factory=dict)
@@ -176,8 +181,11 @@ def _motion_reasons(f: RecordingFacts) -> list[str]:
         return []
     p = f.params
     travel = "" if f.travel_m is None else f", {f.travel_m:.1f} m of travel"
-    if f.keyframes <= 1:
-        return [f"the vehicle is stationary: it never moves {p.keyframe_spacing_m:g} m from where it starts{travel}"]
+    if f.keyframes <= 1 and (f.duration_s or 0.0) >= STATIONARY_S:
+        return [
+            f"the vehicle is stationary: in {f.duration_s:.0f} s it never moves {p.keyframe_spacing_m:g} m from where "
+            f"it starts{travel}"
+        ]
     need = keyframes_needed(p)
     if f.keyframes < need:
         return [
@@ -217,8 +225,8 @@ def verdict(f: RecordingFacts) -> Verdict:
         reasons.append(f"{f.clocks}; pass --time-source log to pair them by the recording's log time")
     if not (f.labelled and reasons):  # "no sample was labelled" adds nothing to a reason that says why
         reasons += _label_reasons(f)
-    if reasons and f.skipped:
-        reasons.append("skipped (unsupported message definitions): " + "; ".join(f.skipped.values()))
+    if f.skipped:
+        reasons.append("topics ingest would read were skipped: " + "; ".join(f.skipped.values()))
     if f.error and not reasons:
         reasons.append(f.error)
     hint = None

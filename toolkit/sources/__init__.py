@@ -34,6 +34,8 @@ class SourceOptions:
         lidar_topic, pose_topic, imu_topic: MCAP / bags: topics to use instead of the ones found by type.
         frame: MCAP / bags: the vehicle frame (a tf child frame, e.g. "base_link").
         intensity_max: MCAP / bags: the sensor intensity that maps to 1.0 (None = per sensor).
+        time_source: MCAP / bags: "header" (the header stamps) or "log" (the recording's log time) times the
+            scans and poses, for sensors whose stamps are on clocks that do not overlap.
         salvage: ingest the complete messages of an MCAP whose data section is cut off or corrupt, or the
             complete chunks of a ROS1 bag without a usable index (its index rebuilt in a temporary copy);
             what was kept and lost goes to the notes. Without it such files are refused.
@@ -48,6 +50,7 @@ class SourceOptions:
     frame: str | None = None
     intensity_max: float | None = None
     salvage: bool = False
+    time_source: str = "header"
 
     @classmethod
     def coerce(cls, value: SourceOptions | dict | None) -> SourceOptions:

@@ -27,6 +27,17 @@ from ..verdict import (
 )
 from .base import Recording
 
+READ_TYPES = frozenset(
+    {
+        "sensor_msgs/msg/PointCloud2",
+        "sensor_msgs/msg/NavSatFix",
+        "sensor_msgs/msg/Imu",
+        "nav_msgs/msg/Odometry",
+        "tf2_msgs/msg/TFMessage",
+    }
+)
+"""Message types ingest reads; a topic of one of them that had to be skipped is named in the verdict."""
+
 
 def _notes(rec: Recording) -> dict[str, Any]:
     """The recording's notes, without computing its file hashes (``RosRecording.info`` does on first use)."""
@@ -129,12 +140,15 @@ def recording_facts(
         "drops": dict(drops or {}),
         "error": error,
         "params": params,
-        "skipped": {t: s["reason"] for t, s in (_notes(rec).get("skipped_topics") or {}).items()},
+        "skipped": {  # only those of a type ingest reads matter to the verdict
+            t: s["reason"] for t, s in (_notes(rec).get("skipped_topics") or {}).items() if s["type"] in READ_TYPES
+        },
     }
     if track is not None:
         facts["sensor_transform"] = sensor_transform(track)
         facts["keyframes"] = keyframes if keyframes is not None else len(select_keyframes(track.xy, params.keyframe_spacing_m))
         facts["travel_m"] = travel_m(track.xy)
+        facts["duration_s"] = float(track.t_ns[-1] - track.t_ns[0]) / 1e9 if len(track) else 0.0
         if lidar_topic is not None and getattr(rec, "scan_pose_track", None) is None:
             facts["clocks"] = _clocks(rec, track)
     if lidar_topic is not None and lidar and check_plane:

@@ -25,8 +25,9 @@ class RosbagsBackend(Backend):
     def __init__(self, path: Path, fmt: str, summary: Any = None):
         """``fmt``: "rosbag1", "rosbag2" (a folder), "db3" or "mcap" (:func:`.open.sniff_format`);
         ``summary``: an ``.mcap`` file's summary section where the caller has read it already."""
-        from rosbags.highlevel import AnyReader
         from rosbags.typesys import Stores, get_typestore
+
+        from .typedefs import SkippingAnyReader
 
         if fmt == "rosbag2":
             files = sorted(p for p in path.iterdir() if p.suffix in (".db3", ".mcap", ".zstd", ".yaml"))
@@ -38,7 +39,8 @@ class RosbagsBackend(Backend):
         self._fmt = fmt
         self._summary = summary
         # Bags written before ROS2 Iron carry no type definitions; Humble's are the common ones.
-        self._reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+        # A topic whose definition rosbags cannot read (a ROS 2 service-event topic) is skipped, not the bag.
+        self._reader = SkippingAnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
         self._chunks: McapChunks | None | Literal[False] = False  # False: not looked at yet
         self._refs: dict[int, Any] = {}
         self.interleaved = self.kind != "rosbag2-sqlite3"
@@ -52,6 +54,8 @@ class RosbagsBackend(Backend):
     def _describe(self) -> None:
         """Topics, counts and time span from the open reader (and, for ROS 2 bags, their storage)."""
         self._by_topic: dict[str, list[Any]] = {}
+        if self._reader.skipped:
+            self.notes["skipped_topics"] = skipped_topics(self._reader.skipped)
         for c in self._reader.connections:
             self._by_topic.setdefault(c.topic, []).append(c)
         for topic, conns in self._by_topic.items():
@@ -159,6 +163,19 @@ class RosbagsBackend(Backend):
             self._reader.close()
         except rosbags_errors().close:  # already closed, or a file that fails to close: nothing to keep
             pass
+
+
+def skipped_topics(skipped: dict[str, tuple[str, int, str]]) -> dict[str, dict[str, Any]]:
+    """The notes on topics left out because their message definitions cannot be read: type, count, and a
+    sentence naming the topic, its type and why (ingest reads none of them)."""
+    return {
+        topic: {
+            "type": normalize_msgtype(typ),
+            "count": count,
+            "reason": f"{topic} ({typ}): an unsupported message definition, {why}; the topic is skipped",
+        }
+        for topic, (typ, count, why) in sorted(skipped.items())
+    }
 
 
 class SalvagedBagBackend(RosbagsBackend):

@@ -96,6 +96,18 @@ VEHICLE_FRAME_NAMES = ("base_link", "base_footprint", "vehicle", "ego")
 """Frames taken as the vehicle when the pose gives none (LiDAR-only recordings), if /tf_static has them."""
 
 
+TIME_SOURCES = ("header", "log")
+"""What times scans and poses: their header stamps, or the recording's log time of each message."""
+
+
+def log_timed(msgtype: str, rows: list[tuple]) -> list[tuple]:
+    """Pose-topic rows (:data:`~.poses.ROW_EXTRACTORS`) with each header stamp replaced by its message's log
+    time: stamped rows start (stamp, log time, …), /tf rows are (log time, [(stamp, …) per transform])."""
+    if msgtype == TFMESSAGE:
+        return [(log, [(log, *tr[1:]) for tr in transforms]) for log, transforms in rows]
+    return [(row[1], *row[1:]) for row in rows]
+
+
 def _log_order(log_ns: list[int]) -> np.ndarray | None:
     """Stable order by log time of messages listed in file order; None where they already are in it."""
     a = np.asarray(log_ns, dtype=np.int64)
@@ -158,6 +170,9 @@ class RosRecording:
             read either way (``info.notes["damage"]``).
         use_calib: apply the /tf_static LiDAR extrinsics (default); False uses the KITTI Velodyne mounting
             for every cloud, as the reference code does (``topotraj ingest --no-calib``).
+        time_source: "header" (default): scans and poses are timed by their header stamps; "log": by the
+            recording's log time of each message, for recordings whose sensors stamp on clocks that do not
+            overlap (``topotraj ingest --time-source log``).
     """
 
     def __init__(
@@ -175,7 +190,11 @@ class RosRecording:
         crs: str | None = None,
         salvage: bool = False,
         use_calib: bool = True,
+        time_source: str = "header",
     ) -> None:
+        if time_source not in TIME_SOURCES:
+            raise SourceError(f"time source must be {' or '.join(TIME_SOURCES)} (got {time_source!r})")
+        self.time_source = time_source
         self.path = Path(path)
         self.sensor_height_m = float(sensor_height_m)
         self.frame = frame_name(frame) if frame else None
@@ -381,10 +400,15 @@ class RosRecording:
             file_order = be.pass_order == "file"
         for topic, (log_list, row_list) in rows.items():
             order = _log_order(log_list) if file_order else None  # as the per-topic log-time readers give
-            self._rows[topic] = row_list if order is None else [row_list[k] for k in order]
+            kept = row_list if order is None else [row_list[k] for k in order]
+            self._rows[topic] = log_timed(self.topics[topic].msgtype, kept) if self.time_source == "log" else kept
         if lidar:
             order = _log_order(logs) if file_order else None
-            self._scan_index = make_scan_index(logs, stamps, frames, locs, order, self._info.notes)
+            self._scan_index = make_scan_index(
+                logs, list(logs) if self.time_source == "log" else stamps, frames, locs, order, self._info.notes
+            )
+            if self.time_source == "log":
+                self._info.notes["scan_stamps"] = "log times (--time-source log)"
 
     def _topic_rows(self, topic: str) -> list[tuple]:
         """What the pass kept of each message on ``topic``, in reading order (read on first use)."""
