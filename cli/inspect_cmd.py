@@ -194,7 +194,7 @@ def inspect_recording(path: Path, as_json: bool = False) -> bool:
             ("duration", f"{(track.t_ns[-1] - track.t_ns[0]) / 1e9:.1f} s" if len(track) else "-"),
             ("start", _when(int(track.t_ns[0]) if len(track) else None)),
             ("end", _when(int(track.t_ns[-1]) if len(track) else None)),
-            ("size", f"{_size(size)} in {len(rec.info.files)} files" if rec.info.files else "-"),
+            ("size", f"{_size(size)} in {len(rec.info.files)} files" if size else "-"),
         ]
     )
     console.print(

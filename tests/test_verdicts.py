@@ -71,7 +71,7 @@ GOOD = RecordingFacts(pose="/fix (navsatfix)", lidar="/points", keyframes=40, tr
         (dict(labelled=False, samples=None), "no map given, so it is unlabelled: pass --map MAP"),
         (dict(keyframes=5, samples=0), "too short for past + future: 5 keyframes, 80.0 m of travel; a sample needs 12"),
         (dict(keyframes=1, samples=0, duration_s=60.0), "the vehicle is stationary: in 60 s it never moves 2 m"),
-        (dict(keyframes=1, samples=0, duration_s=0.2), "too short for past + future: 1 keyframes"),
+        (dict(keyframes=1, samples=0, duration_s=0.2), "too short for past + future: 1 keyframe, 80.0 m"),
         (dict(lidar=None, laser_scans=("/scan",)), "a 2-D laser scan (LaserScan on /scan) rather than a 3-D point cloud"),
         (dict(planar="every point of /points lies within 0.0 cm of one plane"), "a 2-D laser scan rather than a 3-D"),
         (dict(sensor_transform="/tf cloud→radar is constant"), "a sensor-to-sensor transform"),

@@ -189,7 +189,8 @@ def _motion_reasons(f: RecordingFacts) -> list[str]:
     need = keyframes_needed(p)
     if f.keyframes < need:
         return [
-            f"the drive is too short for past + future: {f.keyframes} keyframes{travel}; a sample needs {need} keyframes "
+            f"the drive is too short for past + future: {f.keyframes} keyframe{'' if f.keyframes == 1 else 's'}{travel}; "
+            f"a sample needs {need} keyframes "
             f"{p.keyframe_spacing_m:g} m apart ({p.min_past} past, {p.num_future} future), at least "
             f"{length_needed_m(p):g} m of travel"
         ]
@@ -199,8 +200,8 @@ def _motion_reasons(f: RecordingFacts) -> list[str]:
 def _label_reasons(f: RecordingFacts) -> list[str]:
     if f.labelled is False:
         return [
-            "no map given, so it is unlabelled: pass --map MAP to ingest (a map from topotraj build-map, topotraj "
-            "click or any click file), or label the store later with topotraj label STORE --map MAP"
+            "no map given, so it is unlabelled: pass --map MAP (from topotraj build-map or topotraj click, or any "
+            "click file), or label the store later with topotraj label STORE --map MAP"
         ]
     if f.labelled and f.samples == 0:
         d = f.drops
