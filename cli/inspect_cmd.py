@@ -52,6 +52,13 @@ def _integrity(store: ShardStore) -> str:
     return "[yellow]no chunk checksums[/] (written before topotraj checked them; still readable — re-ingest to add them)"
 
 
+def _store_verdict(attrs: dict, samples: int) -> str:
+    """ "usable for training: yes" or "… no, because …" from a store's attributes."""
+    from topotraj.toolkit.verdict import store_facts, verdict
+
+    return verdict(store_facts(attrs, samples)).line()
+
+
 def inspect_store(path: Path) -> bool:
     from topotraj.toolkit.shards.store import ShardStore
 
@@ -86,6 +93,7 @@ def inspect_store(path: Path) -> bool:
                 f"median {stats['route_distance_median_m']:.2f} m, max {stats['route_distance_max_m']:.2f} m, {stats.get('route_far_matches', 0)} > 5 m",
             )
     t.add_row("LiDAR BEV", "yes" if store.has_bev else "no")
+    t.add_row("training", escape(_store_verdict(a, len(store) if a.get("labelled") else 0)))
     t.add_row("integrity", _integrity(store))
     t.add_row("notes", escape(json.dumps(a["source"].get("notes", {}))))
     t.add_row("tool version", a.get("tool_version", "?"))

@@ -169,6 +169,8 @@ def test_a_short_real_kitti_drive_with_its_map_ingests_and_eval_label_train_refu
     run = run_cli("ingest", drive, "-o", out, "--map", topomap)
     assert run.returncode == 0, run.stderr
     assert "2011_10_03_drive_0027_sync: usable for training: no, because the drive is too short" in " ".join(run.stdout.split())
+    shown = run_cli("inspect", out / "2011_10_03_drive_0027_sync.zarr").stdout  # the store says it too
+    assert "usable for training: no, because the drive is too short" in " ".join(shown.replace("│", " ").split())
     for args in (
         ["eval", "--data", out, "--model", "const-vel"],
         ["label", out, "--map", topomap],

@@ -342,17 +342,21 @@ def _ingest_into(
                     "and rerunning the same ingest resumes there",
                 )
             raise
-        found = recording_facts(
-            rec,
-            params=options.labels,
-            lidar=options.lidar,
-            track=track,
-            keyframes=len(keyframes),
-            labelled=topomap is not None,
-            samples=int(stats.get("samples", 0)) if labels is not None else None,
-            drops=stats,
-        )
-        return IngestResult(str(source_path), final, int(stats.get("samples", 0)), False, stats, verdict(found).to_dict())
+        try:
+            found = recording_facts(
+                rec,
+                params=options.labels,
+                lidar=options.lidar,
+                track=track,
+                keyframes=len(keyframes),
+                labelled=topomap is not None,
+                samples=int(stats.get("samples", 0)) if labels is not None else None,
+                drops=stats,
+            )
+            judged = verdict(found)
+        except RECORDING_ERRORS as e:  # the store is complete; only its verdict could not be formed
+            judged = Verdict(False, [f"it could not be judged ({e})"])
+        return IngestResult(str(source_path), final, int(stats.get("samples", 0)), False, stats, judged.to_dict())
 
 
 def _store_verdict(path: Any) -> dict | None:
@@ -370,7 +374,7 @@ def failure_verdict(source: Path | str, options: IngestOptions, error: str) -> d
     try:
         rec = open_recording(source, options.source_options)
         found = recording_facts(rec, params=options.labels, lidar=options.lidar, error=error)
-    except RECORDING_ERRORS:
+    except Exception:  # the ingest error is reported already; a recording too broken to judge is judged by it
         return Verdict(False, [error]).to_dict()
     return verdict(found).to_dict()
 

@@ -172,7 +172,10 @@ def _lidar_reasons(f: RecordingFacts) -> list[str]:
             "cloud; the BEV needs a 3-D LiDAR (sensor_msgs/PointCloud2)"
         )
     if not out:
-        out.append("poses only / no LiDAR: no sensor_msgs/PointCloud2 topic, so there is no BEV to train on")
+        out.append(
+            "poses only / no LiDAR: no point cloud (a sensor_msgs/PointCloud2 topic, a KITTI velodyne_points folder), "
+            "so there is no BEV to train on"
+        )
     return out
 
 
