@@ -355,3 +355,22 @@ def test_clocks_that_do_not_overlap_are_refused_naming_time_source_and_ingest_by
     assert attrs["source"]["options"]["time_source"] == "log" and attrs["stats"]["keyframes_without_scan"] == 0
     bad = run_cli("ingest", path, "-o", tmp_path / "s", "--time-source", "gps")
     assert bad.returncode == 1 and "--time-source must be header or log" in bad.stderr
+
+
+def test_a_topic_whose_recorded_type_hash_does_not_match_its_definition_is_skipped_and_named(tmp_path):
+    from rosbags.rosbag2 import Writer
+
+    from topotraj.toolkit.sources.ros import RosRecording
+
+    with Writer(tmp_path / "bag", version=9) as w:
+        fix = w.add_connection("/gps/fix", "sensor_msgs/msg/NavSatFix", typestore=TS2)
+        odd = w.add_connection("/thing", "my_msgs/msg/Thing", msgdef="int32 a\n", rihs01="RIHS01_" + "1" * 64)
+        for k in range(3):
+            m = navsat(TS2, T0 + k * DT, "gps", LAT0 + k * 1e-5, LON0)
+            w.write(fix, T0 + k * DT, TS2.serialize_cdr(m, m.__msgtype__))
+            w.write(odd, T0 + k * DT + 1, bytes(8))
+    rec = RosRecording(tmp_path / "bag")
+    assert set(rec.topics) == {"/gps/fix"} and len(rec.pose_track()) == 3
+    skipped = rec.info.notes["skipped_topics"]["/thing"]
+    assert skipped["type"] == "my_msgs/msg/Thing" and skipped["count"] == 3
+    assert "its type hash RIHS01_" in skipped["reason"] and "is not the recorded RIHS01_1111" in skipped["reason"]
