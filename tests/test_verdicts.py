@@ -171,6 +171,8 @@ def test_a_short_real_kitti_drive_with_its_map_ingests_and_eval_label_train_refu
     assert "2011_10_03_drive_0027_sync: usable for training: no, because the drive is too short" in " ".join(run.stdout.split())
     shown = run_cli("inspect", out / "2011_10_03_drive_0027_sync.zarr").stdout  # the store says it too
     assert "usable for training: no, because the drive is too short" in " ".join(shown.replace("│", " ").split())
+    not_json = run_cli("inspect", out, "--json")
+    assert not_json.returncode == 1 and "--json prints the summary of a recording" in not_json.stderr
     for args in (
         ["eval", "--data", out, "--model", "const-vel"],
         ["label", out, "--map", topomap],
