@@ -212,7 +212,7 @@ def test_synth_mcap_and_bag_of_a_real_drive_are_usable_and_ingest_labelled(tmp_p
         unlabelled.stdout.split()
     )
     refused = run_cli("eval", "--data", tmp_path / "u", "--model", "const-vel")
-    assert refused.returncode == 1 and "no map given" in refused.stderr
+    assert refused.returncode == 1 and "drive: the store lacks labels (ingested without --map)" in refused.stderr
 
 
 def test_mcap_verdicts_too_short_stationary_and_planar(tmp_path):

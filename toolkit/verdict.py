@@ -105,6 +105,7 @@ class RecordingFacts:
         clocks: the scan and pose clocks do not overlap (the sentence of ``clock_mismatch``), or None.
         skipped: topics skipped because their message definitions cannot be read (topic → sentence).
         error: why ingest failed where none of the rules explains it.
+        store: the facts are a store's (its reasons say what to do with the store, not the recording).
         params: the label parameters (keyframe spacing, past and future lengths).
     """
 
@@ -125,6 +126,7 @@ class RecordingFacts:
     clocks: str | None = None
     skipped: dict[str, str] = field(default_factory=dict)
     error: str | None = None
+    store: bool = False
     params: LabelParams = field(default_factory=LabelParams)
 
 
@@ -171,6 +173,8 @@ def _lidar_reasons(f: RecordingFacts) -> list[str]:
             f"a 2-D laser scan ({LASERSCAN.split('/')[-1]} on {', '.join(f.laser_scans)}) rather than a 3-D point "
             "cloud; the BEV needs a 3-D LiDAR (sensor_msgs/PointCloud2)"
         )
+    if not out and f.store:
+        out.append("poses only / no LiDAR: the store lacks a LiDAR BEV (its recording has no point cloud, or --no-lidar)")
     if not out:
         out.append(
             "poses only / no LiDAR: no point cloud (a sensor_msgs/PointCloud2 topic, a KITTI velodyne_points folder), "
@@ -201,6 +205,8 @@ def _motion_reasons(f: RecordingFacts) -> list[str]:
 
 
 def _label_reasons(f: RecordingFacts) -> list[str]:
+    if f.labelled is False and f.store:
+        return ["the store lacks labels (ingested without --map): label it with topotraj label STORE --map MAP"]
     if f.labelled is False:
         return [
             "no map given, so it is unlabelled: pass --map MAP (from topotraj build-map or topotraj click, or any "
@@ -252,6 +258,7 @@ def store_facts(attrs: dict[str, Any], samples: int) -> RecordingFacts:
         labelled=bool(attrs.get("labelled")),
         samples=samples,
         drops=stats,
+        store=True,
         params=params,
     )
 
