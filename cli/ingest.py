@@ -61,6 +61,12 @@ def ingest_command(
     intensity_max: Optional[float] = typer.Option(
         None, "--intensity-max", callback=positive, help="MCAP/bag: sensor intensity that maps to 1.0 (default per sensor)."
     ),
+    time_source: str = typer.Option(
+        "header",
+        "--time-source",
+        help="MCAP/bag: time scans and poses by their header stamps (header) or by the recording's log time (log), "
+        "for sensors stamped on clocks that do not overlap.",
+    ),
     salvage: bool = typer.Option(
         False,
         "--salvage",
@@ -95,6 +101,8 @@ def ingest_command(
             f"{remote_recs[0]}: recordings are read from a local or shared file system for now (stores may be on object "
             "storage); copy it to a local folder first"
         )
+    if time_source not in ("header", "log"):
+        fail(f"--time-source must be header or log (got {time_source!r})")
     map_paths = map_paths or []
     if len(map_paths) not in (0, 1, len(sources)):
         fail(
@@ -127,6 +135,7 @@ def ingest_command(
             intensity_max=intensity_max,
             salvage=salvage,
             lidar_model=lidar_model,
+            time_source=time_source,
         ),
     )
     runner = make_engine(engine, workers, ray_address)
@@ -157,6 +166,11 @@ def ingest_command(
             _note(r),
         )
     console.print(table)
+    from .inspect_cmd import print_verdict
+
+    for o in outcomes:  # one verdict per recording, in the order given
+        v = o.verdict or {"usable": False, "reasons": [getattr(o, "message", "it was not ingested")], "hint": None}
+        print_verdict(v, Path(o.source).name)
     if failures:
         fail(f"{len(failures)} of {len(sources)} recording(s) failed (listed above); {len(results)} ingested into {out}")
 
@@ -197,9 +211,18 @@ def label_command(
     stores = find_stores(data_loc)
     if not stores:
         fail(f"{data} holds no shard stores (*.zarr); run topotraj ingest first")
+    counts = []
     for path in stores:
         with stage_bars(path.name) as progress:
             n = relabel_store(
                 path, topomap, keyframe_spacing_m=keyframe_spacing, include_current=include_current, progress=progress
             )
         console.print(f"{path.name}: {n} samples labelled against {map_path.name}")
+        counts.append(n)
+    if sum(counts) == 0:
+        from topotraj.toolkit.shards.store import ShardStore
+        from topotraj.toolkit.verdict import require_samples
+
+        from ._common import store_samples
+
+        require_samples(data, [store_samples(ShardStore(p)) for p in stores], "label")

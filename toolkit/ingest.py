@@ -45,8 +45,10 @@ from .shards.store import (
     write_arrays,
 )
 from .sources import Recording, SourceOptions, open_recording
+from .sources.facts import recording_facts
 from .sources.sync import DEFAULT_MAX_GAP_NS, scan_aligned
 from .track import NONFINITE_NOTE, PoseTrack
+from .verdict import Verdict, store_facts, verdict
 from .version import TOOL_VERSION
 
 
@@ -69,6 +71,7 @@ class IngestResult:
     samples: int
     skipped: bool
     stats: dict
+    verdict: dict | None = None  # usable for training, and why not (toolkit/verdict.py, Verdict.to_dict)
 
 
 def _stores_attrs(
@@ -154,8 +157,9 @@ def _check_track(source_path: Path, rec, track: PoseTrack, scans: np.ndarray | N
             clocks = clock_mismatch(span, (int(pose_t[0]), int(pose_t[-1]))) if span else None
             if clocks:
                 raise SourceError(
-                    f"{source_path}: {clocks}; record the LiDAR and the poses on one clock (use_sim_time for every "
-                    "node or for none), or pass --pose-topic with a pose topic stamped on the LiDAR's clock"
+                    f"{source_path}: {clocks}; pass --time-source log to time scans and poses by the recording's log "
+                    "time, or record the LiDAR and the poses on one clock (use_sim_time for every node or for none), "
+                    "or pass --pose-topic with a pose topic stamped on the LiDAR's clock"
                 )
         what = "usable poses" if scans is None else "scans with a pose"
         raise StoreError(f"{source_path}: only {min(usable, len(track))} {what}; nothing to ingest")
@@ -290,7 +294,7 @@ def _ingest_into(
     with store_lock(final):  # two ingests into one -o: the second stops at once
         recover_store(final)
         if is_complete(final) and not options.overwrite:
-            return IngestResult(str(source_path), final, int(_count(final)), True, {})
+            return IngestResult(str(source_path), final, int(_count(final)), True, {}, _store_verdict(final))
         lidar = options.lidar and rec.has_lidar
         if lidar:
             track, scans = scan_aligned_track(rec)
@@ -338,7 +342,41 @@ def _ingest_into(
                     "and rerunning the same ingest resumes there",
                 )
             raise
-        return IngestResult(str(source_path), final, int(stats.get("samples", 0)), False, stats)
+        try:
+            found = recording_facts(
+                rec,
+                params=options.labels,
+                lidar=options.lidar,
+                track=track,
+                keyframes=len(keyframes),
+                labelled=topomap is not None,
+                samples=int(stats.get("samples", 0)) if labels is not None else None,
+                drops=stats,
+            )
+            judged = verdict(found)
+        except RECORDING_ERRORS as e:  # the store is complete; only its verdict could not be formed
+            judged = Verdict(False, [f"it could not be judged ({e})"])
+        return IngestResult(str(source_path), final, int(stats.get("samples", 0)), False, stats, judged.to_dict())
+
+
+def _store_verdict(path: Any) -> dict | None:
+    """The verdict on a complete store from its attributes (a skipped store: its recording is not read)."""
+    try:
+        g = open_group(path, mode="r")
+        return verdict(store_facts(dict(g.attrs), _count(path))).to_dict()
+    except Exception:  # the verdict is a summary: a store that cannot be read says so when it is used
+        return None
+
+
+def failure_verdict(source: Path | str, options: IngestOptions, error: str) -> dict:
+    """The verdict on a recording whose ingest failed: the facts of the recording where it opens (no pose
+    source, no LiDAR, raw packets, clocks…), the error itself where none of them explains it."""
+    try:
+        rec = open_recording(source, options.source_options)
+        found = recording_facts(rec, params=options.labels, lidar=options.lidar, error=error)
+    except Exception:  # the ingest error is reported already; a recording too broken to judge is judged by it
+        return Verdict(False, [error]).to_dict()
+    return verdict(found).to_dict()
 
 
 def _count(path: Any) -> int:
@@ -350,6 +388,7 @@ def _count(path: Any) -> int:
 class IngestFailure:
     source: str
     message: str
+    verdict: dict | None = None
 
 
 RECORDING_ERRORS = (TopotrajError, OSError)
@@ -365,7 +404,7 @@ def _check_sources(sources: list[Path], options: IngestOptions) -> list[IngestFa
         try:
             name = open_recording(s, options.source_options).info.name
         except RECORDING_ERRORS as e:
-            out.append(IngestFailure(str(s), str(e)))
+            out.append(IngestFailure(str(s), str(e), Verdict(False, [str(e)]).to_dict()))
             continue
         if name in taken:
             out.append(
@@ -390,7 +429,7 @@ def _ingest_one(source, out_dir, topomap, options, sink) -> IngestResult | Inges
     try:
         return ingest_recording(source, out_dir, topomap, options, report)
     except RECORDING_ERRORS as e:
-        return IngestFailure(str(source), str(e))
+        return IngestFailure(str(source), str(e), failure_verdict(source, options, str(e)))
 
 
 INGEST_BASE_BYTES = 320 * 1024**2

@@ -36,6 +36,8 @@ class SourceOptions:
         intensity_max: MCAP / bags: the sensor intensity that maps to 1.0 (None = per sensor).
         lidar_model: MCAP / bags of raw LiDAR packets: the model where the packets do not name it (e.g.
             "HDL-64E"; ``--lidar-model``).
+        time_source: MCAP / bags: "header" (the header stamps) or "log" (the recording's log time) times the
+            scans and poses, for sensors whose stamps are on clocks that do not overlap.
         salvage: ingest the complete messages of an MCAP whose data section is cut off or corrupt, or the
             complete chunks of a ROS1 bag without a usable index (its index rebuilt in a temporary copy);
             what was kept and lost goes to the notes. Without it such files are refused.
@@ -51,6 +53,7 @@ class SourceOptions:
     intensity_max: float | None = None
     salvage: bool = False
     lidar_model: str | None = None
+    time_source: str = "header"
 
     @classmethod
     def coerce(cls, value: SourceOptions | dict | None) -> SourceOptions:
