@@ -5,6 +5,7 @@ plausible (memory bombs). Each is refused in one line naming the file, the topic
 from __future__ import annotations
 
 import re
+import shutil
 import struct
 from pathlib import Path
 
@@ -345,3 +346,176 @@ def test_ros1_bag_read_through_its_index_refuses_a_chunk_declaring_512_mib(tmp_p
     msg = str(e.value)
     assert "\n" not in msg and msg.startswith(f"{bag}: the chunk at byte ")
     assert re.search(r"declares 512\.\d MiB uncompressed from [\d.]+ \w+ of " + compression, msg) and "re-export" in msg
+
+
+# -- bombs that rosbags decompresses in its own code (rosbags_inflate) ------------------------------------
+UNSIZED_BOUND = 2 * (64 << 20)
+"""The most a bomb that declares no size may add to peak memory: it is read up to the 64 MiB any chunk or message
+may hold, never to its 512 MiB."""
+
+
+def zstd_unsized_bomb(head: bytes, zeros: int) -> bytes:
+    """A zstd frame of ``head`` + ``zeros`` zero bytes whose header gives no content size (as a streaming
+    compressor writes it), so that only decompressing it shows its size."""
+    import zstandard
+
+    c = zstandard.ZstdCompressor(write_content_size=False).compressobj()
+    return b"".join([c.compress(head), *(c.compress(ZEROS) for _ in range(zeros >> 20)), c.flush()])
+
+
+def write_ros2_compressed(path: Path, mode: str, storage: str = "sqlite3", messages=None) -> Path:
+    """``messages`` (the :func:`drive`) as a ROS 2 bag folder written by rosbags with zstd ``compression_mode``
+    ``mode`` ("message", "file" or "storage": MCAP chunks)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+
+    w = Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP)
+    w.set_compression(getattr(CompressionMode, mode.upper()), CompressionFormat.ZSTD)
+    with w:
+        conns: dict[str, object] = {}
+        for topic, t_log, msg in drive() if messages is None else messages:
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, msg.__msgtype__, typestore=TS2)
+            w.write(conns[topic], t_log, TS2.serialize_cdr(msg, msg.__msgtype__))
+    return path
+
+
+def ros2_message_bomb(path: Path, *, declared: bool, target: int = 2) -> Path:
+    """A ROS 2 bag in ``compression_mode: message`` whose cloud ``target`` is replaced (in its sqlite3 storage) by a
+    zstd frame of its message followed by :data:`BOMB` zero bytes, declaring that size in its header or not."""
+    import sqlite3
+
+    import zstandard
+
+    write_ros2_compressed(path, "message")
+    (db,) = path.glob("*.db3")
+    with sqlite3.connect(db) as con:
+        rows = con.execute(
+            "SELECT m.id, m.data FROM messages m JOIN topics t ON m.topic_id = t.id WHERE t.name = '/points' ORDER BY m.timestamp"
+        ).fetchall()
+        row_id, data = rows[target]
+        inner = zstandard.ZstdDecompressor().decompress(data)
+        bomb = zstd_bomb(inner, BOMB) if declared else zstd_unsized_bomb(inner, BOMB)
+        con.execute("UPDATE messages SET data = ? WHERE id = ?", (bomb, row_id))
+    con.close()
+    return path
+
+
+def ros2_file_bomb(path: Path, *, declared: bool) -> Path:
+    """A ROS 2 bag in ``compression_mode: file`` whose ``.db3.zstd`` is replaced by its storage followed by
+    :data:`BOMB` zero bytes, compressed by zstd declaring that size in the frame header or not."""
+    import zstandard
+
+    write_ros2_compressed(path, "file")
+    (zst,) = path.glob("*.zstd")
+    with zst.open("rb") as f:  # rosbags streams it: no content size in the header
+        inner = zstandard.ZstdDecompressor().stream_reader(f).read()
+    zst.write_bytes(zstd_bomb(inner, BOMB) if declared else zstd_unsized_bomb(inner, BOMB))
+    return path
+
+
+def split_ros2_bag(path: Path, parts: list[Path]) -> Path:
+    """One ROS 2 bag folder of the MCAP storage files of the one-file bags ``parts`` (as ``ros2 bag record
+    --max-bag-size`` splits one), with their metadata.yaml merged."""
+    from ruamel.yaml import YAML
+
+    yaml = YAML(typ="safe")
+    metas = [yaml.load((p / "metadata.yaml").read_text())["rosbag2_bagfile_information"] for p in parts]
+    path.mkdir()
+    merged, files, counts = metas[0], [], {}
+    for k, (part, meta) in enumerate(zip(parts, metas)):
+        (storage,) = part.glob("*.mcap")
+        shutil.copy(storage, path / f"{path.name}_{k}.mcap")
+        files.append({**meta["files"][0], "path": f"{path.name}_{k}.mcap"})
+        for t in meta["topics_with_message_count"]:
+            counts[t["topic_metadata"]["name"]] = counts.get(t["topic_metadata"]["name"], 0) + t["message_count"]
+    start = metas[0]["starting_time"]["nanoseconds_since_epoch"]
+    end = max(m["starting_time"]["nanoseconds_since_epoch"] + m["duration"]["nanoseconds"] for m in metas)
+    merged.update(
+        files=files,
+        relative_file_paths=[f["path"] for f in files],
+        message_count=sum(m["message_count"] for m in metas),
+        duration={"nanoseconds": end - start},
+    )
+    for t in merged["topics_with_message_count"]:
+        t["message_count"] = counts[t["topic_metadata"]["name"]]
+    with (path / "metadata.yaml").open("w") as f:
+        yaml.dump({"rosbag2_bagfile_information": merged}, f)
+    return path
+
+
+def ros2_mcap_storage_bomb(path: Path, monkeypatch) -> Path:
+    """A ROS 2 bag folder split into two MCAP storage files in rosbags' storage compression (zstd chunks), which
+    rosbags reads itself (topotraj reads the chunks of a one-file bag directly); the second written by rosbags
+    with its compressor made to append :data:`BOMB` zero bytes to the chunk: the chunk declares its records'
+    size (the writer's own value) and decompresses to 512 MiB more."""
+    import types
+
+    import rosbags.rosbag2.storage_mcap as storage_mcap
+
+    msgs = drive()
+    first = write_ros2_compressed(path.with_name(path.name + "-a"), "storage", "mcap", msgs[:6])
+    with monkeypatch.context() as patched:
+        patched.setattr(storage_mcap, "zstd", types.SimpleNamespace(compress=lambda data: zstd_bomb(data, BOMB)))
+        second = write_ros2_compressed(path.with_name(path.name + "-b"), "storage", "mcap", msgs[6:])
+    split_ros2_bag(path, [first, second])
+    shutil.rmtree(first)
+    shutil.rmtree(second)
+    return path
+
+
+def test_ros2_compressed_bags_read_as_their_uncompressed_twin(tmp_path):
+    """The bounded decompression reads good bags as rosbags does: every mode gives the uncompressed bag's scans."""
+    from test_ros_sources import write_ros2_bag
+
+    plain = RosRecording(write_ros2_bag(tmp_path / "plain", drive()))
+    want = [s.points for s in plain.read_scans(np.arange(len(plain.scan_times_ns())))]
+    msgs = drive()
+    halves = [write_ros2_compressed(tmp_path / f"half{k}", "storage", "mcap", msgs[6 * k : 6 * k + 6]) for k in (0, 1)]
+    bags = [write_ros2_compressed(tmp_path / f"{m}-{s}", m, s) for m, s in (("message", "sqlite3"), ("file", "sqlite3"))]
+    bags += [write_ros2_compressed(tmp_path / "storage-mcap", "storage", "mcap"), split_ros2_bag(tmp_path / "split", halves)]
+    bags += [write_ros2_compressed(tmp_path / "message-mcap", "message", "mcap")]
+    for bag in bags:
+        rec = RosRecording(bag)
+        assert len(rec.pose_track()) == len(plain.pose_track())
+        got = [s.points for s in rec.read_scans(np.arange(len(rec.scan_times_ns())))]
+        assert len(got) == len(want) == 6
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_bombs_that_rosbags_decompresses_are_refused_in_one_line_within_bounded_memory(tmp_path, monkeypatch):
+    """ROS1 bags read through their index (bz2, lz4), ROS 2 bags in message and file compression mode and a ROS 2
+    MCAP storage's chunk: a chunk or message that declares its true 512 MiB is refused before anything is
+    decompressed; one that declares less (or nothing) is refused where it passes what it declares (or 64 MiB)."""
+    good = write_ros1_bag(tmp_path / "good.bag", ros1_drive())
+    says = {
+        ros1_bomb(tmp_path / "bz2-records-closed.bag", "bz2", declared="records", closed=True): (
+            r"the chunk at byte \d+ decompresses to more than the [\d.]+ \w+ it declares"
+        ),
+        ros1_bomb(tmp_path / "lz4-records-closed.bag", "lz4", declared="records", closed=True): (
+            r"the chunk at byte \d+ decompresses to more than the [\d.]+ \w+ it declares"
+        ),
+        ros2_message_bomb(tmp_path / "message-declared", declared=True): (
+            r"a zstd-compressed message declares 512\.\d MiB uncompressed from [\d.]+ KiB of zstd"
+        ),
+        ros2_message_bomb(tmp_path / "message-unsized", declared=False): (
+            r"a zstd-compressed message decompresses to more than 64\.0 MiB from [\d.]+ KiB of zstd"
+        ),
+        ros2_file_bomb(tmp_path / "file-declared", declared=True): (
+            r"\.db3\.zstd: the zstd-compressed storage file declares 512\.\d MiB uncompressed"
+        ),
+        ros2_file_bomb(tmp_path / "file-unsized", declared=False): (
+            r"\.db3\.zstd: the zstd-compressed storage file decompresses to more than 64 MiB"
+        ),
+        ros2_mcap_storage_bomb(tmp_path / "mcap-split", monkeypatch): (
+            r": a chunk of its MCAP storage decompresses to more than the [\d.]+ \w+ it declares"
+        ),
+    }
+    got = peak_reading(good, *says)
+    assert got["good"] == "read"
+    for path, pattern in says.items():
+        msg = got[str(path)]
+        assert "\n" not in msg and msg.startswith(str(path)) and re.search(pattern, msg), msg
+        assert "decompression bomb or" in msg and "re-export" in msg, msg
+    assert got["peak"] - got["baseline"] < UNSIZED_BOUND, (got["peak"] - got["baseline"]) >> 20

@@ -184,10 +184,12 @@ def decompress(kind: bytes, data: bytes, size: int, path: object = "", where: st
     return out
 
 
-def check_chunk_sizes(path: Path, positions: Iterable[int]) -> None:
-    """Refuse (:class:`~.inflate.ChunkTooLarge`) a ROS1 bag whose chunk at one of ``positions`` (from its
-    index) declares an implausible uncompressed size (:func:`~.inflate.check_declared`), before rosbags
-    decompresses any: one read of each chunk's header. A header that does not parse is left to rosbags."""
+def chunk_sizes(path: Path, positions: Iterable[int]) -> dict[int, tuple[int, str]]:
+    """Position → (declared uncompressed size, compression) of the ROS1 bag's chunks at ``positions`` (from
+    its index), each checked by :func:`~.inflate.check_declared` (refused: :class:`~.inflate.ChunkTooLarge`)
+    before rosbags decompresses any: one read of each chunk's header. A header that does not parse is left
+    out (and to rosbags)."""
+    found: dict[int, tuple[int, str]] = {}
     with path.open("rb") as f:
         for pos in sorted(positions):
             f.seek(pos)
@@ -200,6 +202,8 @@ def check_chunk_sizes(path: Path, positions: Iterable[int]) -> None:
                 continue
             kind = fields.get("compression", b"").decode("ascii", "replace")
             check_declared(path, f"the chunk at byte {pos}", size, stored, kind)
+            found[pos] = (size, kind)
+    return found
 
 
 def chunk_records(records: bytes) -> Iterator[Connection | Message]:

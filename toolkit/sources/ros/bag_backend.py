@@ -12,11 +12,12 @@ from pathlib import Path
 from typing import Any, Literal
 
 from ...errors import SourceError, reason
-from .bag1_index import RebuiltIndex, check_chunk_sizes, rebuild_index
+from .bag1_index import RebuiltIndex, chunk_sizes, rebuild_index
 from .base import Backend, RawMessage, TopicInfo, normalize_msgtype
 from .counts import count_mismatch, storage_counts
 from .lib_errors import SUMMARY_ERRORS, rosbags_errors
 from .mcap_chunks import McapChunks
+from .rosbags_inflate import Unplaced, bound_ros1_chunks, install
 
 
 class RosbagsBackend(Backend):
@@ -42,7 +43,11 @@ class RosbagsBackend(Backend):
         self._chunks: McapChunks | None | Literal[False] = False  # False: not looked at yet
         self._refs: dict[int, Any] = {}
         self.interleaved = self.kind != "rosbag2-sqlite3"
-        self._reader.open()
+        install()  # rosbags' ROS 2 decompression bounded (a ROS 1 bag's chunks: in _describe)
+        try:
+            self._reader.open()
+        except Unplaced as e:
+            raise e.at(path) from None
         try:
             self._describe()
         except BaseException:  # a bag that opens but cannot be described keeps no file open
@@ -63,8 +68,10 @@ class RosbagsBackend(Backend):
             self.end_ns = int(self._reader.end_time) - 1
         if self._fmt in ("rosbag2", "db3"):
             self._count_storage()
-        elif self._fmt == "rosbag1":  # rosbags decompresses a chunk whole: none may claim an implausible size
-            check_chunk_sizes(self.path, [c.pos for r in self._reader.readers for c in getattr(r, "chunk_infos", ())])
+        elif self._fmt == "rosbag1":  # rosbags decompresses a chunk whole: bounded by what its header declares
+            for r in self._reader.readers:
+                infos = getattr(r, "chunk_infos", ())
+                bound_ros1_chunks(self.path, r, chunk_sizes(self.path, [c.pos for c in infos]))
 
     def _count_storage(self) -> None:
         """Counts and time span of a ROS 2 bag from its storage (sqlite3 rows, MCAP statistics) instead of
@@ -132,8 +139,11 @@ class RosbagsBackend(Backend):
     def _messages(self, topics: list[str], start_ns: int | None, stop_ns: int | None) -> Iterator[RawMessage]:
         conns = [c for t in topics for c in self._by_topic.get(t, [])]
         if conns:
-            for conn, t, raw in self._reader.messages(connections=conns, start=start_ns, stop=stop_ns):
-                yield RawMessage(conn.topic, int(t), raw, conn)
+            try:
+                for conn, t, raw in self._reader.messages(connections=conns, start=start_ns, stop=stop_ns):
+                    yield RawMessage(conn.topic, int(t), raw, conn)
+            except Unplaced as e:  # a zstd message or MCAP chunk that rosbags decompresses
+                raise e.at(self.path) from None
 
     def _read_errors(self) -> tuple[type[BaseException], ...]:
         return rosbags_errors().read

@@ -14,6 +14,10 @@ rebuilt for ``--salvage``) goes through here:
 - :func:`inflate` (whole chunks) and :func:`open_stream` (chunks read in part): at most the declared size
   plus one byte is ever produced, so that more than declared is seen and refused, never held; a zstd
   frame is decompressed in one call only once its header's content size is found within the declared size.
+- :func:`inflate_unsized` (data that declares no size outside itself: a ROS 2 bag's zstd-compressed message)
+  and :func:`plausible_limit`: at most what :func:`check_declared` would accept for its compressed size.
+
+:mod:`.rosbags_inflate` puts these where rosbags decompresses in its own code.
 
 What is refused raises :class:`ChunkTooLarge`, a :class:`~topotraj.toolkit.errors.SourceError` (one line naming
 the file, the chunk and what to do), which no fallback catches.
@@ -111,8 +115,12 @@ def open_stream(f: BinaryIO, start: int, size: int, compression: str) -> Any:
 
 
 def read_at_most(stream: Any, n: int) -> bytes:
-    """Up to ``n`` bytes of ``stream``, fewer only where it ends."""
-    out = bytearray()
+    """Up to ``n`` bytes of ``stream``, fewer only where it ends (one read, uncopied, where the stream gives
+    them at once: the most memory is then ``n`` bytes)."""
+    first = stream.read(n)
+    if len(first) >= n or not first:
+        return bytes(first)
+    out = bytearray(first)
     while len(out) < n:
         piece = stream.read(n - len(out))
         if not piece:
@@ -152,6 +160,47 @@ def inflate(path: object, what: str, data: bytes, declared: int, compression: st
         out = _streamed(data, limit, compression)
     if len(out) > declared:
         raise ChunkTooLarge(too_much(path, what, declared))
+    return out
+
+
+def plausible_limit(compressed: int) -> int:
+    """The most bytes ``compressed`` bytes may decompress to (:data:`ALWAYS_PLAUSIBLE`, or :data:`MAX_RATIO`
+    times ``compressed`` above it): what :func:`check_declared` accepts."""
+    return max(ALWAYS_PLAUSIBLE, MAX_RATIO * compressed)
+
+
+def inflate_unsized(path: object, what: str, data: bytes, compression: str) -> bytes:
+    """``data`` decompressed where nothing outside it declares its size: refused (:class:`ChunkTooLarge`)
+    where it decompresses to more than :func:`plausible_limit` (at most that plus one byte is produced);
+    a zstd frame whose header declares more is refused before any is decompressed. Concatenated streams
+    (frames) are read as one, as ``zstd.decompress`` and ``bz2.decompress`` do."""
+    if compression in ("", "none"):
+        return data
+    limit = plausible_limit(len(data))
+    if compression == "zstd":
+        import zstandard
+
+        try:  # a first frame that declares too much is refused before anything is decompressed
+            check_declared(path, what, zstandard.frame_content_size(data), len(data), compression)
+        except zstandard.ZstdError:  # not a zstd frame: the stream below says so
+            pass
+        out = _streamed(data, limit + 1, compression)  # every frame, as zstd.decompress reads them
+    elif compression == "lz4":
+        import lz4.frame
+
+        out = _bounded(lz4.frame.LZ4FrameDecompressor, data, limit + 1)
+    elif compression == "bz2":
+        import bz2
+
+        out = _bounded(bz2.BZ2Decompressor, data, limit + 1)
+    else:
+        out = _streamed(data, limit + 1, compression)
+    if len(out) > limit:
+        raise ChunkTooLarge(
+            f"{path}: {what} decompresses to more than {_size(limit)} from {_size(len(data))} of {compression} "
+            f"(more than the {MAX_RATIO}:1 any sensor data reaches above {_size(ALWAYS_PLAUSIBLE)}; stopped "
+            "there); it is a decompression bomb or corrupt — not read; re-export the recording from its source"
+        )
     return out
 
 
