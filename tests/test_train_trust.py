@@ -194,7 +194,10 @@ CASES = [
     ("pre-step", 8, signal.SIGINT),  # epoch 2, step 2
     ("post-step", 3, signal.SIGINT),
     ("checkpoint", 6, signal.SIGINT),  # the end-of-epoch-1 save
+    ("checkpoint-written", 6, signal.SIGINT),  # the temporary file written, not yet renamed
     ("forward", 9, signal.SIGTERM),
+    ("backward", 10, signal.SIGTERM),
+    ("pre-step", 3, signal.SIGTERM),
     ("post-step", 5, signal.SIGTERM),
     ("checkpoint", 6, signal.SIGTERM),
 ]
@@ -211,6 +214,16 @@ def test_a_signal_anywhere_then_resume_is_exact(stores, reference, tmp_path, pha
     run(stores, out, resume=True)
     assert_same_run(reference[2], out)
     assert "--resume" in str(e.value) and signal.Signals(sig).name in str(e.value)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=lambda s: signal.Signals(s).name)
+def test_a_signal_inside_the_last_save_lets_the_finished_run_end(stores, reference, tmp_path, sig):
+    """Once the last step is done, nothing is left to interrupt: the save in flight completes and the run is whole."""
+    out = tmp_path / "run"
+    with Injector("checkpoint-written", 12, sig) as inj:
+        run(stores, out)
+    assert inj.fired and not list(out.rglob("*.tmp-*"))
+    assert_same_run(reference[2], out)
 
 
 def test_the_cli_exits_with_the_signal_code_in_one_line(stores, tmp_path):
@@ -244,6 +257,33 @@ def test_sigkill_inside_an_optimizer_step_of_epoch_2_resumes_exactly(stores, ref
     assert_same_run(reference[2], tmp_path / "run")
 
 
+@pytest.mark.parametrize("phase, step", [("forward", 10), ("backward", 11), ("checkpoint", 12), ("checkpoint-written", 12)])
+def test_sigkill_anywhere_in_epoch_2_resumes_exactly(stores, reference, tmp_path, phase, step):
+    """SIGKILL cannot be caught: the run resumes from the end of epoch 1 and redoes epoch 2 bit for bit, with the
+    temporary file of a checkpoint write it cut short removed."""
+    _killed_run(stores, tmp_path / "run", phase, step)
+    run(stores, tmp_path / "run", resume=True)
+    assert not list((tmp_path / "run").rglob("*.tmp-*"))
+    assert_same_run(reference[2], tmp_path / "run")
+
+
+@pytest.mark.parametrize("phase, step", [("forward", 3), ("checkpoint-written", 6)])
+def test_a_run_killed_in_epoch_1_starts_again_without_resume(stores, reference, tmp_path, phase, step):
+    """Item 7 as the issue found it: killed in epoch 1, the folder holds run.json and no checkpoint. A plain rerun
+    (which said "already holds a training run") starts it again and leaves nothing of the killed run: no
+    temporary file, no log row, no TensorBoard events (the optional writer's folder)."""
+    out = tmp_path / "run"
+    _killed_run(stores, out, phase, step)
+    assert (out / "run.json").exists() and not (out / "checkpoints/last.pt").exists()
+    (out / "tensorboard").mkdir(exist_ok=True)  # where the optional TensorBoard writer would have put its events
+    (out / "tensorboard/events.out.tfevents.killed").write_bytes(b"")
+    res = RUNNER.invoke(app, ["train", "--data", str(stores["train"]), "--out", str(out), *cli_sets()])
+    assert res.exit_code == 0, res.output
+    assert "stopped before its first checkpoint; starting it again" in " ".join(res.output.split())
+    assert not list(out.rglob("*.tmp-*")) and not (out / "tensorboard/events.out.tfevents.killed").exists()
+    assert_same_run(reference[2], out)
+
+
 def test_sigkill_in_the_first_checkpoint_write_restarts_cleanly(stores, reference, tmp_path):
     """Item 7: killed in epoch 1 with no checkpoint yet (and a temporary file left): --resume and a
     plain rerun both start again, and the temporary file goes."""
@@ -254,10 +294,6 @@ def test_sigkill_in_the_first_checkpoint_write_restarts_cleanly(stores, referenc
     assert res.exit_code == 0, res.output
     assert "stopped before its first checkpoint; starting it again" in res.output
     assert not list(out.rglob("*.tmp-*"))
-    assert_same_run(reference[2], out)
-    shutil.rmtree(out / "checkpoints")  # as after a kill in epoch 1: a plain rerun starts again too
-    res = RUNNER.invoke(app, ["train", "--data", str(stores["train"]), "--out", str(out), *cli_sets()])
-    assert res.exit_code == 0, res.output
     assert_same_run(reference[2], out)
 
 

@@ -61,7 +61,8 @@ def prepare_run_folder(out: Path, resume: bool) -> tuple[bool, str | None]:
     if started and not has_checkpoint(out):
         for name in ("log.csv", "run.json", "config.toml"):
             (out / name).unlink(missing_ok=True)
-        shutil.rmtree(checkpoint_dir(out), ignore_errors=True)
+        for folder in (checkpoint_dir(out), out / "tensorboard"):  # the optional TensorBoard events too
+            shutil.rmtree(folder, ignore_errors=True)
         return False, f"{out} holds a run that stopped before its first checkpoint; starting it again"
     if resume:
         if not started:
