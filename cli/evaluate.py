@@ -217,7 +217,11 @@ def eval_command(
     results = run_eval(stores, predictors, config)
     reports = [build_report(p.name, str(data), results[i], config, p.run, p.label) for i, p in enumerate(predictors)]
     print_reports(reports, metric)
+    from topotraj.toolkit.files import remove_made
+
     written: list[Path] = []
+    outputs = [Path(o) for o in (report, pictures, export_mcap) if o is not None]
+    missing = sorted({d for o in outputs for d in (o, *o.parents) if not d.exists()}, key=lambda d: len(d.parts))
     try:  # all or nothing: when one output cannot be written, those this run wrote before it are removed
         write_outputs(
             written,
@@ -240,6 +244,7 @@ def eval_command(
     except BaseException:
         for path in written:
             path.unlink(missing_ok=True)
+        remove_made(missing)  # and the folders it made for them, where now empty
         raise
 
 

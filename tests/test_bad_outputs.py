@@ -359,6 +359,28 @@ def test_predictions_json_and_report_are_strict_json(world, tmp_path):
     _strict_json(report)
 
 
+def test_csv_outputs_leave_a_missing_value_empty(world, tmp_path):
+    """The CSV twin of null: const-vel's modes at the first keyframe (no past) are empty cells, never ``nan``,
+    which only some readers parse; the other keyframes are numbers."""
+    import csv
+
+    out = tmp_path / "p.csv"
+    result = RUNNER.invoke(app, ["predict", str(world["store"]), "--model", "const-vel", "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "nan" not in out.read_text().lower()
+    with out.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    first = [r for r in rows if r["keyframe"] == "0"]
+    assert first and all(r["x0"] == "" and r["y0"] == "" for r in first)
+    assert float(first[0]["utm_x"]) and float(first[0]["prob"]) >= 0  # what it has is still written
+    later = [r for r in rows if r["keyframe"] == "5"]
+    assert later and all(math.isfinite(float(r["x0"])) for r in later)
+    report = tmp_path / "r.json"
+    result = RUNNER.invoke(app, ["eval", "--model", "const-vel", "--data", str(world["store"]), "--report", str(report)])
+    assert result.exit_code == 0, result.output
+    assert "nan" not in report.with_suffix(".csv").read_text().lower()
+
+
 # -- build-map's CRS: true metres or refused ----------------------------------------------------------------
 def test_build_map_refuses_web_mercator_naming_its_scale(world, tmp_path):
     out = tmp_path / "m.geojson"
@@ -400,3 +422,133 @@ def test_check_metric_scale(crs, lat, lon, ok):
     else:
         with pytest.raises(MapError, match=crs):
             check_metric_scale(np.array([lat]), np.array([lon]), crs)
+
+
+# -- the sweep of bad checkpoints over every command that loads one -----------------------------------------
+def _bad_checkpoints(run: Path, root: Path) -> dict[str, Path]:
+    """What a broken disk, a diverged run or a foreign tool leaves where a checkpoint should be, each made from
+    ``run``'s best.pt: cut in half, empty, random bytes, 4 bytes of bit rot in its largest weight, a NaN weight
+    (checksummed afresh), the format marker with the grid and optimiser missing, a plain torch pickle."""
+    best = run / "checkpoints" / "best.pt"
+    raw = best.read_bytes()
+    state = torch.load(best, weights_only=True)
+    root.mkdir()
+    out: dict[str, Path] = {}
+
+    def put(name: str, data: bytes) -> None:
+        out[name] = root / name
+        out[name].write_bytes(data)
+
+    put("truncated.pt", raw[: len(raw) // 2])
+    put("empty.pt", b"")
+    put("random.pt", os.urandom(4096))
+    weights = [k for k, v in state["model"].items() if k.endswith("weight") and v.is_contiguous() and v.numel() > 64]
+    name = max(weights, key=lambda k: state["model"][k].numel())
+    data = state["model"][name].numpy().tobytes()
+    at = raw.find(data) + len(data) // 2
+    assert at > len(data) // 2
+    put("bit-rot.pt", raw[:at] + bytes(b ^ 0x5A for b in raw[at : at + 4]) + raw[at + 4 :])
+    plain = {k: v for k, v in state.items() if k not in ("format", "format_version", "checksums")}
+    nan = {**plain, "model": {**plain["model"], name: plain["model"][name].clone()}}
+    nan["model"][name].view(-1)[0] = float("nan")
+    save_checkpoint(nan, root / "nan-weight.pt")
+    out["nan-weight.pt"] = root / "nan-weight.pt"
+    save_checkpoint({k: v for k, v in plain.items() if k not in ("grid", "optimizer")}, root / "missing-keys.pt")
+    out["missing-keys.pt"] = root / "missing-keys.pt"
+    torch.save({"weights": torch.zeros(3)}, root / "foreign.pt")
+    out["foreign.pt"] = root / "foreign.pt"
+    return out
+
+
+FILE_COMMANDS = {  # {ckpt}: the bad checkpoint file, {o}: an empty output folder
+    "eval": ["eval", "--model", "{ckpt}", "--data", "{store}"],
+    "eval --report --export-mcap": [
+        "eval",
+        "--model",
+        "{ckpt}",
+        "--data",
+        "{store}",
+        "--report",
+        "{o}/r.json",
+        "--export-mcap",
+        "{o}/e.mcap",
+    ],
+    "predict -o csv": ["predict", "{store}", "--model", "{ckpt}", "-o", "{o}/p.csv"],
+    "predict -o zarr --export-mcap": [
+        "predict",
+        "{store}",
+        "--model",
+        "{ckpt}",
+        "-o",
+        "{o}/p.zarr",
+        "--export-mcap",
+        "{o}/p.mcap",
+    ],
+}
+RUN_COMMANDS = {  # {run}: a run folder whose best.pt and last.pt are the bad checkpoint
+    "eval RUN": ["eval", "--model", "{run}", "--data", "{store}", "--report", "{o}/r.json"],
+    "predict RUN": ["predict", "{store}", "--model", "{run}", "-o", "{o}/p.json"],
+    "train --resume": ["train", "--data", "{store}", "--out", "{run}", "--resume", "--config", "{run}/config.toml"],
+    "inspect --verify": ["inspect", "{run}", "--verify"],
+}
+
+
+def test_every_bad_checkpoint_in_every_command_is_one_line_and_leaves_nothing(world, tmp_path):
+    """Issue 20's sweep over training, eval, predict and export: 7 bad checkpoints × 8 command lines (as a file
+    and as a run folder's checkpoints). Each must exit 1 without a traceback, in one ``error:`` line naming the
+    checkpoint (inspect --verify: its report saying DAMAGED), and leave no output and no change in the run."""
+    bad = _bad_checkpoints(world["run"], tmp_path / "bad")
+    problems, cases = [], 0
+    for ckpt_name, ckpt in sorted(bad.items()):
+        run = tmp_path / f"run-{ckpt_name}"
+        shutil.copytree(world["run"], run)
+        for name in ("best.pt", "last.pt"):
+            shutil.copy2(ckpt, run / "checkpoints" / name)
+        run_files = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+        for label, template, named in [
+            *((k, v, ckpt_name) for k, v in FILE_COMMANDS.items()),
+            *((k, v, f"{run.name}/checkpoints/") for k, v in RUN_COMMANDS.items()),
+        ]:
+            cases += 1
+            o = tmp_path / "o" / f"{ckpt_name}-{cases}"
+            o.mkdir(parents=True)
+            values = {"ckpt": ckpt, "store": world["store"], "o": o, "run": run}
+            result = RUNNER.invoke(app, [a.format(**values) for a in template])
+            text = result.stdout + result.stderr
+            errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+            where = f"{label} with {ckpt_name}"
+            if result.exception is not None and not isinstance(result.exception, SystemExit):
+                problems.append(f"{where}: {type(result.exception).__name__}: {result.exception}")
+            elif "Traceback" in text:
+                problems.append(f"{where}: traceback printed")
+            elif result.exit_code != 1:
+                problems.append(f"{where}: exit {result.exit_code} (silent): {text.strip()[-300:]!r}")
+            elif label == "inspect --verify":
+                if "DAMAGED" not in result.stdout or "best.pt" not in result.stdout:
+                    problems.append(f"{where}: the report does not say best.pt is damaged: {result.stdout[-300:]!r}")
+            elif len(errors) != 1 or named not in errors[0]:
+                problems.append(f"{where}: not one line naming {named}: {result.stderr.strip()[-300:]!r}")
+            if _leftovers(o):
+                problems.append(f"{where}: left {_leftovers(o)}")
+            now = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+            if now != run_files:
+                problems.append(
+                    f"{where}: changed the run folder ({sorted(str(p.relative_to(run)) for p in set(now) ^ set(run_files))})"
+                )
+                for p in set(now) - set(run_files):
+                    p.unlink()
+    assert cases == 7 * 8
+    assert not problems, f"{len(problems)} of {cases} cases:\n" + "\n".join(problems)
+
+
+def test_a_later_failure_of_eval_leaves_no_folder_it_made_for_an_earlier_output(world, tmp_path):
+    """The report is written first, in folders eval makes for it; when --export-mcap then fails (under a file),
+    the report goes (all or nothing) and so do those folders."""
+    (tmp_path / "a-file").write_text("")
+    for late in (["--export-mcap", str(tmp_path / "a-file" / "e.mcap")], ["--pictures", str(tmp_path / "a-file" / "p")]):
+        result = RUNNER.invoke(
+            app,
+            ["eval", "--model", "const-vel", "--data", str(world["store"]), "--report", str(tmp_path / "new/sub/r.json"), *late],
+        )
+        _one_line(result, str(tmp_path / "a-file"), late[0])
+        assert not (tmp_path / "new").exists() and sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]

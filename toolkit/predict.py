@@ -11,6 +11,7 @@ JSON file as the chunks arrive.
 from __future__ import annotations
 
 import csv
+import math
 import shutil
 from contextlib import contextmanager
 from pathlib import Path
@@ -152,6 +153,12 @@ class ZarrSink:
         remove_made(self.made)
 
 
+def _cell(v: float, digits: int) -> str:
+    """A CSV number; empty where there is none (a mode a baseline cannot give, e.g. const-vel without a past):
+    the missing value of CSV readers (pandas, R, spreadsheets), as ``null`` is JSON's."""
+    return f"{v:.{digits}f}" if math.isfinite(v) else ""
+
+
 class CsvSink:
     """One line per keyframe and mode: keyframe, t_ns, UTM pose, mode, probability, x0, y0, … (ego m)."""
 
@@ -183,12 +190,12 @@ class CsvSink:
                     [
                         int(kf[i]),
                         int(t_ns[i]),
-                        f"{pose[i, 0]:.3f}",
-                        f"{pose[i, 1]:.3f}",
-                        f"{pose[i, 2]:.6f}",
+                        _cell(pose[i, 0], 3),
+                        _cell(pose[i, 1], 3),
+                        _cell(pose[i, 2], 6),
                         int(k),
-                        f"{pred.probs[i, k]:.6f}",
-                        *(f"{v:.3f}" for v in pred.modes[i, k].ravel()),
+                        _cell(pred.probs[i, k], 6),
+                        *(_cell(v, 3) for v in pred.modes[i, k].ravel()),
                     ]
                 )
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import datetime as _dt
+import math
 from pathlib import Path
 
 from ..files import atomic_write_text, discard, dumps_json, temporary_name, writing
@@ -88,6 +89,12 @@ def write_report(report: dict, path: Path | str) -> Path:
     return atomic_write_text(path, dumps_json(report, indent=2) + "\n", "--report")
 
 
+def _cell(v: object) -> object:
+    """A CSV value: a number that is not finite (a metric a baseline cannot give) is an empty cell, CSV's
+    missing value (as ``null`` is JSON's)."""
+    return "" if isinstance(v, float) and not math.isfinite(v) else v
+
+
 def write_rows_csv(results: list[RecordingResult], path: Path | str, models: list[str] | None = None) -> Path:
     """One line per sample, level and repeat, with every per-sample metric; with ``models`` (one name
     per result) a leading ``model`` column tells the predictors apart."""
@@ -105,7 +112,7 @@ def write_rows_csv(results: list[RecordingResult], path: Path | str, models: lis
             with open(tmp, "w", newline="") as f:
                 w = csv.DictWriter(f, fieldnames=keys)
                 w.writeheader()
-                w.writerows(rows)
+                w.writerows({k: _cell(v) for k, v in row.items()} for row in rows)
             tmp.replace(path)
     except BaseException:
         discard(tmp)
