@@ -257,15 +257,31 @@ def test_a_corrupt_bev_chunk_in_the_training_loader_leaves_nothing_in_flight(wor
     assert _pending_zarr_tasks() == 0
 
 
-def test_a_corrupt_bev_chunk_ends_the_real_cli_with_exactly_one_line(world, tmp_path):
+@pytest.mark.parametrize("command", ["predict", "train"])
+def test_a_corrupt_bev_chunk_ends_the_real_cli_with_exactly_one_line(world, tmp_path, command):
     """In a fresh interpreter: zarr's exit hook closes its loop, which is where the tracebacks came from."""
-    cmd = ["predict", str(world["corrupt"]), "--model", str(world["run"]), "-o", str(tmp_path / "p.json")]
+    if command == "predict":
+        cmd = ["predict", str(world["corrupt"]), "--model", str(world["run"]), "-o", str(tmp_path / "p.json")]
+    else:
+        sets = sum((["--set", s] for s in [*FAST, "train.threads=1"]), [])
+        cmd = [
+            "train",
+            "--data",
+            str(world["corrupt"]),
+            "--out",
+            str(tmp_path / "run"),
+            "--config",
+            "lite",
+            "--epochs",
+            "1",
+            *sets,
+        ]
     proc = subprocess.run([sys.executable, "-m", "topotraj.cli.app", *cmd], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 1, proc.stderr
     assert "Event loop is closed" not in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
     assert len(lines) == 1 and "array bev cannot be read" in lines[0], proc.stderr
-    assert _leftovers(tmp_path) == []
+    assert _leftovers(tmp_path) in ([], ["run.lock"])  # train's lock stays beside its --out, as a store's does
 
 
 # -- samples made differently: across --data and --val, and between a model and a store -------------------

@@ -323,7 +323,7 @@ def test_a_non_finite_loss_stops_with_one_line_and_exit_1(stores, tmp_path):
         app, ["train", "--data", str(stores["train"]), "--out", str(tmp_path / "r"), *cli_sets("loss.road=1e39")]
     )  # finite in the config, inf in float32
     assert "error: epoch 1, step 1: loss term 'road' is inf; training stopped" in error_line(res)
-    assert not (tmp_path / "r/checkpoints/last.pt").exists()
+    assert not (tmp_path / "r").exists()  # nothing of a run that kept no checkpoint is left
 
 
 def test_nan_in_epoch_2_keeps_the_epoch_1_checkpoint(stores, tmp_path):

@@ -40,7 +40,15 @@ from topotraj.toolkit.version import TOOL_VERSION
 from . import distributed as dist_env
 from .checkpoint import RESUME_KEYS, checkpoint_dir, load_checkpoint, save_checkpoint, store_identity, write_json, write_text
 from .engine import EpochSums, NonFinite, StepSettings, train_one_epoch, validate
-from .run_folder import check_resume, has_checkpoint, prepare_run_folder, read_log, run_lock, write_log
+from .run_folder import (
+    check_resume,
+    forget_unstarted_run,
+    has_checkpoint,
+    prepare_run_folder,
+    read_log,
+    run_lock,
+    write_log,
+)
 from .schedule import build_optimizer, build_scheduler
 from .stop import StopRequest, stop_on_signals
 
@@ -495,6 +503,7 @@ def train(
         stack.enter_context(stop_on_signals(stop))
         stack.callback(dist_env.shutdown, env)
         data = _data(req, env, device, note)
+        made = not out.exists()
         if env.is_main:
             stack.enter_context(run_lock(out))
             resume, msg = prepare_run_folder(out, req.resume)
@@ -508,11 +517,15 @@ def train(
             state = load_checkpoint(checkpoint_dir(out) / "last.pt", require=RESUME_KEYS)
             check_resume(json.loads((out / "run.json").read_text()), data.meta, out)
         s, book = _setup(req, env, device, data, state, note)
-        if env.is_main:
-            _write_run_files(s, book)
-        flush = torch.set_flush_denormal(device.type == "cpu")
         try:
+            if env.is_main:
+                _write_run_files(s, book)
+            flush = torch.set_flush_denormal(device.type == "cpu")
             _run_epochs(s, book, min(cfg.train.epochs, req.until_epoch or cfg.train.epochs), stop, on_step, on_epoch)
+        except TopotrajError:  # a bad store or a divergence before any checkpoint: nothing of the run is kept
+            if env.is_main and not resume:
+                forget_unstarted_run(out, made)
+            raise
         finally:
             if flush:
                 torch.set_flush_denormal(False)  # the process's default again: it is global state

@@ -59,10 +59,7 @@ def prepare_run_folder(out: Path, resume: bool) -> tuple[bool, str | None]:
         raise StoreError(f"--out {out} is a file; pass a folder for the run (it is created when missing)")
     started = (out / "run.json").exists()
     if started and not has_checkpoint(out):
-        for name in ("log.csv", "run.json", "config.toml"):
-            (out / name).unlink(missing_ok=True)
-        for folder in (checkpoint_dir(out), out / "tensorboard"):  # the optional TensorBoard events too
-            shutil.rmtree(folder, ignore_errors=True)
+        _remove_run_files(out)
         return False, f"{out} holds a run that stopped before its first checkpoint; starting it again"
     if resume:
         if not started:
@@ -73,6 +70,32 @@ def prepare_run_folder(out: Path, resume: bool) -> tuple[bool, str | None]:
     if out.exists() and any(out.iterdir()):
         raise StoreError(f"{out} exists and is not empty; choose a new --out folder so nothing is overwritten")
     return False, None
+
+
+RUN_FILES = ("log.csv", "run.json", "config.toml")
+RUN_FOLDERS = ("checkpoints", "tensorboard")  # the optional TensorBoard events too
+
+
+def _remove_run_files(out: Path) -> None:
+    for name in RUN_FILES:
+        (out / name).unlink(missing_ok=True)
+    for folder in RUN_FOLDERS:
+        shutil.rmtree(out / folder, ignore_errors=True)
+
+
+def forget_unstarted_run(out: Path, made: bool) -> None:
+    """After a run failed (a bad store, a divergence) before its first checkpoint: remove what it wrote, and
+    ``out`` itself where it ``made`` it and it is now empty, so that nothing is left behind. A run with a
+    checkpoint is kept (it resumes)."""
+    out = Path(out)
+    if has_checkpoint(out):
+        return
+    _remove_run_files(out)
+    if made:
+        try:
+            out.rmdir()
+        except OSError:  # not empty (files of the user's), or gone
+            pass
 
 
 def _store_diff(kind: str, before: list[dict], now: list[dict]) -> str | None:
