@@ -9,8 +9,6 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from topotraj.toolkit.shards.remote import RemotePath
-
 from ._common import console, err_console, fail, finite, positive, require_paths, user_errors
 from .progress import fleet_bar, make_progress, recording_bars, stage_bars
 from .storage import location, storage_option_flag
@@ -85,13 +83,7 @@ def ingest_command(
 ) -> None:
     """Turn recordings into labelled shard stores (zarr v3)."""
     out_loc = location(out, storage_options)
-    recordings = [location(s, storage_options) for s in sources]
-    remote_recs = [str(r) for r in recordings if isinstance(r, RemotePath)]
-    if remote_recs:
-        fail(
-            f"{remote_recs[0]}: recordings are read from a local or shared file system for now (stores may be on object "
-            "storage); copy it to a local folder first"
-        )
+    recordings = [location(s, storage_options) for s in sources]  # s3://... read in place (MCAP) or staged
     map_paths = map_paths or []
     if len(map_paths) not in (0, 1, len(sources)):
         fail(

@@ -264,9 +264,77 @@ def test_bad_object_storage_is_one_line(s3, drives, case, request):
     one_error_line(invoke("inspect", url, *args), says)
 
 
-def test_a_recording_on_object_storage_is_refused_in_one_line(s3, tmp_path):
-    one_error_line(invoke("ingest", "s3://fleet-any/drive.mcap", "-o", tmp_path / "s"), "local or shared file system")
-    assert not (tmp_path / "s").exists()
+def upload(s3: dict, bucket: str, key: str, path: Path) -> str:
+    boto3.client("s3", endpoint_url=s3["AWS_ENDPOINT_URL"], region_name="us-east-1").upload_file(str(path), bucket, key)
+    return f"s3://{bucket}/{key}"
+
+
+@pytest.fixture(scope="module")
+def mcap_drive(tmp_path_factory):
+    """A 20-frame ROS 2 MCAP (9 MB): NavSatFix + Imu, 4000-point scans and a 400 KB camera image per frame (a
+    topic ingest does not read), in 64 KiB chunks, so each scan and each image ends a chunk of its own (as a
+    real 2-4 MB scan does in 1 MiB chunks)."""
+    from topotraj.toolkit.synth.plain_drive import write_plain_recording
+
+    root = tmp_path_factory.mktemp("mcap")
+    return write_plain_recording(root / "camdrive.mcap", seed=4, points=4000, camera_bytes=400_000, chunk_size=65536, frames=20)
+
+
+def test_an_mcap_on_s3_is_ingested_through_ranged_reads_equal_to_a_local_ingest(s3, mcap_drive, tmp_path):
+    from topotraj.toolkit.sources import remote_file
+
+    mcap, clicks = mcap_drive
+    bucket = new_bucket(s3)
+    url = upload(s3, bucket, "raw/camdrive.mcap", mcap)
+    remote_file._segments.__init__()  # nothing kept from earlier tests: every byte read is counted
+    before = dict(remote_file.STATS)
+    result = invoke("ingest", url, "-o", f"s3://{bucket}/shards", "--map", clicks)
+    assert result.exit_code == 0, (result.exception, result.stderr)
+    fetched = remote_file.STATS["bytes"] - before["bytes"]
+    requests = remote_file.STATS["requests"] - before["requests"]
+    size = mcap.stat().st_size
+    # header, summary, message indexes, the first bytes of each image chunk, the scan chunks: ~28 % (2.6 of 9.2 MB)
+    assert 0 < fetched < 0.4 * size and remote_file.STATS["staged_bytes"] == before["staged_bytes"], (fetched, size)
+    print(f"ranged reads: {fetched} of {size} bytes ({fetched / size:.0%}) in {requests} requests")
+    local = ingest_recording(mcap, tmp_path / "local", load_map(clicks)).store
+    [store] = find_stores(f"s3://{bucket}/shards")
+    same_arrays(ShardStore(store), ShardStore(local))
+    attrs = ShardStore(store).attrs["source"]
+    assert attrs["path"] == url and attrs["files"] == [
+        {"path": url, "bytes": size, "etag": attrs["files"][0]["etag"]}
+    ]  # an ETag, not a SHA-256 of a file that was never read whole
+    assert invoke("inspect", "--verify", f"s3://{bucket}/shards").exit_code == 0
+    again = invoke("ingest", url, "-o", f"s3://{bucket}/shards", "--map", clicks)
+    assert again.exit_code == 0 and "skipped" in again.stdout  # idempotent: the complete store is not rewritten
+
+
+def test_a_bag_on_s3_is_staged_to_a_local_copy_with_a_note(s3, tmp_path):
+    from topotraj.toolkit.sources import remote_file
+    from topotraj.toolkit.synth.plain_drive import write_plain_recording
+
+    bag, clicks = write_plain_recording(tmp_path / "bagdrive.bag", seed=6, points=500, frames=30)
+    bucket = new_bucket(s3)
+    url = upload(s3, bucket, "raw/bagdrive.bag", bag)
+    staged = remote_file.STATS["staged_bytes"]
+    res = ingest_recording(url, tmp_path / "remote", load_map(clicks))
+    assert remote_file.STATS["staged_bytes"] - staged == bag.stat().st_size
+    local = ingest_recording(bag, tmp_path / "local", load_map(clicks))
+    same_arrays(ShardStore(res.store), ShardStore(local.store))
+    source = ShardStore(res.store).attrs["source"]
+    assert "local temporary copy" in source["notes"]["staged"] and source["path"] == url
+    assert [f["path"] for f in source["files"]] == [url]  # named by its URL, not the temporary copy
+
+
+@pytest.mark.parametrize("what", ["missing-object", "missing-bucket"])
+def test_a_missing_recording_on_s3_is_one_line(s3, tmp_path, what):
+    bucket = new_bucket(s3) if what == "missing-object" else "fleet-no-such-bucket"
+    url = f"s3://{bucket}/drives/none.mcap"
+    result = invoke("ingest", url, "-o", tmp_path / "s")
+    one_error_line(result, "1 of 1 recording(s) failed")  # as a missing file among many: it fails alone
+    failed = [line for line in result.stderr.splitlines() if line.startswith("failed:")]
+    assert len(failed) == 1 and url in failed[0], result.stderr
+    assert ("does not exist" if what == "missing-object" else "bucket fleet-no-such-bucket does not exist") in failed[0]
+    assert not (tmp_path / "s").exists() or not any((tmp_path / "s").iterdir())
 
 
 def test_a_ray_cluster_that_cannot_be_reached_is_one_line(drives, tmp_path):

@@ -167,7 +167,7 @@ def _resume_key(source_path: Path, options: IngestOptions, topomap: TopoMap | No
     """What a partial store must have been started with to be resumed."""
     blob = json.dumps(
         {
-            "source": str(source_path.resolve()),
+            "source": str(source_path if isinstance(source_path, RemotePath) else source_path.resolve()),
             "grid": options.grid.to_dict(),
             "labels": options.labels.to_dict(),
             "map": None if topomap is None else topomap.meta.get("sha256"),
@@ -259,7 +259,7 @@ def write_bev(group, rec, scan_index: np.ndarray, start: int, options: IngestOpt
 
 
 def ingest_recording(
-    source_path: Path | str,
+    source_path: Path | str | RemotePath,
     out_dir: Any,
     topomap: TopoMap | None = None,
     options: IngestOptions | None = None,
@@ -276,12 +276,12 @@ def ingest_recording(
     SIGKILL leaves it, and the next run discards or resumes it).
     """
     options = options or IngestOptions()
-    source_path = Path(source_path)
-    rec = open_recording(source_path, options.source_options)
+    source: Path = parse_location(source_path)  # or a RemotePath (s3://...): named and hashed by its URL alone
+    rec = open_recording(source, options.source_options)
     name = name or rec.info.name
     final = store_path(parse_location(out_dir), name)
     with writing(str(final), only_write_errors=True):  # a full disk or read-only -o: one line naming the store
-        return _ingest_into(final, source_path, rec, topomap, options, progress)
+        return _ingest_into(final, source, rec, topomap, options, progress)
 
 
 def _ingest_into(

@@ -252,13 +252,21 @@ def write_bytes(path: RemotePath, name: str, data: bytes) -> None:
 def list_keys(path: RemotePath) -> set[str]:
     """Every object key under the prefix ``path``, relative to it."""
     import obstore
+    from obstore.exceptions import NotFoundError
 
     prefix = _obj(path)
-    out: set[str] = set()
-    for batch in _call(path, obstore.list, bucket_store(path), prefix=f"{prefix}/" if prefix else None):
-        for meta in batch:
-            out.add(meta["path"][len(prefix) + 1 :] if prefix else meta["path"])
-    return out
+
+    def listing() -> set[str]:  # the listing is lazy: its requests (and failures) come while it is read
+        out: set[str] = set()
+        for batch in obstore.list(bucket_store(path), prefix=f"{prefix}/" if prefix else None):
+            for meta in batch:
+                out.add(meta["path"][len(prefix) + 1 :] if prefix else meta["path"])
+        return out
+
+    try:
+        return _call(path, listing)
+    except (NotFoundError, FileNotFoundError) as e:
+        raise explain(path, e) from None
 
 
 def list_children(path: RemotePath) -> list[str]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 from ..errors import SourceError
 from .base import DEFAULT_SENSOR_HEIGHT_M, Recording, Scan, SourceInfo
@@ -60,14 +61,24 @@ class SourceOptions:
         return asdict(self)
 
 
-def open_recording(path: Path | str, options: SourceOptions | dict | None = None) -> Recording:
+def open_recording(path: Path | str | Any, options: SourceOptions | dict | None = None) -> Recording:
     """Open ``path`` with the reader its layout calls for.
 
     - a KITTI raw drive folder (``…_sync`` with ``oxts/``) → :class:`KittiRawDrive`
     - a reference keyframe CSV (``kitti_XX.csv``) → :class:`ReferenceKeyframeCsv`
     - ``.mcap``, ROS1 ``.bag`` (or ``.bag.active``), a ROS2 bag folder → the ROS reader
+    - ``s3://`` (``gs://``, ``az://``) URLs: an MCAP read in place, anything else staged (:mod:`.remote_file`)
     """
     o = SourceOptions.coerce(options)
+    if not isinstance(path, Path) and "://" in str(path):  # s3://, gs://, az:// (file:// is a local path)
+        from ..shards.remote import RemotePath, parse_location
+
+        loc = parse_location(path)
+        if isinstance(loc, RemotePath):
+            from .remote_file import open_remote_recording
+
+            return open_remote_recording(loc, o)
+        path = loc
     p = Path(path)
     if not p.exists():
         raise SourceError(f"{p} does not exist")

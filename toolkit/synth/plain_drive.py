@@ -96,3 +96,63 @@ def write_plain_drive(out_dir: Path | str, seed: int = 0, length_m: float = 900.
     csv_path = out_dir / "plain_drive_hmi.csv"
     csv_path.write_text("".join(f"0.0,{lat:.10f},{lon:.10f},0.0,0.0\n" for lat, lon in latlon))
     return folder, csv_path
+
+
+CAMERA_TOPIC = "/camera/image_raw"
+
+
+def write_plain_recording(
+    path: Path | str,
+    seed: int = 0,
+    length_m: float = 300.0,
+    points: int = 2000,
+    camera_bytes: int = 0,
+    chunk_size: int = 1024 * 1024,
+    frames: int | None = None,
+) -> tuple[Path, Path]:
+    """The plain drive as a ROS 2 MCAP, or a ROS1 bag where ``path`` ends in ``.bag`` (kitti2bag topics,
+    :mod:`.ros_writers`' layouts): 10 Hz
+    NavSatFix + Imu and a PointCloud2 of ``points`` uniform random points per pose, optionally a 10 Hz
+    ``sensor_msgs/Image`` of ``camera_bytes`` random bytes (a topic ingest does not read; MCAP only), in zstd chunks of
+    about ``chunk_size`` bytes; ``frames``: only the first this many poses (a short file for the tests).
+    Returns (MCAP, clicks CSV beside it)."""
+    from .ros_writers import TS2, Extrinsics, SensorScan, _Messages, recording_messages, write_bag, write_ros2_mcap
+
+    rng = np.random.default_rng(seed)
+    path = Path(path)
+    centre = road_centreline(rng, length_m)
+    track = drive_along(centre, rng)
+    if frames is not None:
+        track = track.subset(np.arange(min(frames, len(track))))
+    lo, hi = [-40, -40, -3.5, 0], [40, 40, 2, 1]
+    scans = (SensorScan(int(t) + 5_000_000, rng.uniform(lo, hi, (points, 4)).astype(np.float32)) for t in track.t_ns)
+    msgs = _Messages(TS2, ros1=False)
+    bag = path.suffix == ".bag"
+    if bag and camera_bytes:
+        raise ValueError("camera_bytes: the camera topic is written to MCAP files only")
+
+    def with_camera():
+        for topic, t_ns, msg in recording_messages(msgs, track, scans, Extrinsics()):
+            yield topic, t_ns, msg
+            if camera_bytes and topic.endswith("gps/fix"):
+                side = int(np.sqrt(camera_bytes / 3))
+                image = TS2.types["sensor_msgs/msg/Image"](
+                    header=msgs.header(t_ns, "camera"),
+                    height=side,
+                    width=side,
+                    encoding="rgb8",
+                    is_bigendian=0,
+                    step=3 * side,
+                    data=rng.integers(0, 256, 3 * side * side, dtype=np.uint8),
+                )
+                yield CAMERA_TOPIC, t_ns, image
+
+    if bag:
+        write_bag(path, track, scans)
+    else:
+        write_ros2_mcap(path, with_camera(), chunk_size=chunk_size)
+    clicks = densify(clicks_along(centre, rng), 2.0)
+    csv_path = path.with_name(f"{path.stem}_hmi.csv")
+    latlon = utm_to_wgs84(clicks, CRS)
+    csv_path.write_text("".join(f"0.0,{lat:.10f},{lon:.10f},0.0,0.0\n" for lat, lon in latlon))
+    return path, csv_path

@@ -236,16 +236,16 @@ def write_mcap(
     return write_ros2_mcap(path, recording_messages(msgs, track, scans, extrinsics, attitude))
 
 
-def write_ros2_mcap(path: Path | str, messages: Iterable[tuple[str, int, RosMessage]]) -> Path:
-    """(topic, log time ns, rosbags ROS 2 message) in order → a ROS 2 MCAP (CDR, zstd chunks, indexed), written
-    under a temporary name and renamed when complete."""
+def write_ros2_mcap(path: Path | str, messages: Iterable[tuple[str, int, RosMessage]], chunk_size: int = 1024 * 1024) -> Path:
+    """(topic, log time ns, rosbags ROS 2 message) in order → a ROS 2 MCAP (CDR, zstd chunks of about
+    ``chunk_size`` bytes, mcap's default; indexed), written under a temporary name and renamed when complete."""
     from mcap.writer import CompressionType, Writer
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.partial")
     with open(tmp, "wb") as f:
-        w = Writer(f, compression=CompressionType.ZSTD)
+        w = Writer(f, compression=CompressionType.ZSTD, chunk_size=chunk_size)
         w.start(profile="ros2", library="topotraj synth")
         schemas: dict[str, int] = {}
         channels: dict[str, int] = {}

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, NamedTuple
 
+from ..remote_file import as_path
 from .inflate import ChunkTooLarge, check_declared, inflate, open_stream, read_at_most, too_much
 
 OP_CHUNK = 0x06
@@ -137,7 +138,7 @@ class McapChunks:
     """
 
     def __init__(self, path: Path, summary: Any = None):
-        self.path = Path(path)
+        self.path = as_path(path)  # a Path, or a RemoteRecordingFile (ranged GETs)
         self._f: BinaryIO | None = None
         if summary is None:
             from mcap.reader import SeekingReader

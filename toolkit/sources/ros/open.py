@@ -10,6 +10,7 @@ from pathlib import Path
 
 from ...errors import SourceError, reason
 from .. import ROS_STORAGE
+from ..remote_file import RemoteRecordingFile
 from .bag_backend import RosbagsBackend, SalvagedBagBackend, rebuilt_bag
 from .base import Backend
 from .damage import ROSBAG1_MAGIC, rosbag1_damage, rosbag1_refusal
@@ -62,8 +63,15 @@ def open_backend(path: Path, *, salvage: bool = False) -> Backend:
         if summary is not None:  # whichever library reads them, no chunk may claim an implausible size
             check_chunk_indexes(path, summary.chunk_indexes)
         # rosbags trusts the summary and reads unindexed files only in log-time order: give it only
-        # indexed files whose summary is complete; the mcap reader scans the others.
-        if head.profile == "ros2" and summary is not None and summary.chunk_indexes and not summary_gaps(summary):
+        # indexed files whose summary is complete; the mcap reader scans the others. rosbags reads local files
+        # only: an MCAP on object storage is read by the mcap reader through ranged reads (..remote_file).
+        if (
+            head.profile == "ros2"
+            and not isinstance(path, RemoteRecordingFile)
+            and summary is not None
+            and summary.chunk_indexes
+            and not summary_gaps(summary)
+        ):
             try:
                 return RosbagsBackend(path, fmt, summary)
             except rosbags_errors().read:  # an unreadable index, an odd schema: stream it

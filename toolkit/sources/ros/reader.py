@@ -38,9 +38,9 @@ from typing import Any
 import numpy as np
 
 from ...errors import InputFormatError, SourceError, TopotrajError
-from ...files import sha256_file
 from ...track import PoseTrack
 from ..base import DEFAULT_SENSOR_HEIGHT_M, Scan, SourceInfo
+from ..remote_file import as_path, file_record
 from .base import Backend, RawMessage, TopicInfo, header_stamp
 from .mcap_chunks import Location
 from .open import open_backend
@@ -176,7 +176,7 @@ class RosRecording:
         salvage: bool = False,
         use_calib: bool = True,
     ) -> None:
-        self.path = Path(path)
+        self.path = as_path(path)  # a Path, or a RemoteRecordingFile read through ranged GETs
         self.sensor_height_m = float(sensor_height_m)
         self.frame = frame_name(frame) if frame else None
         self.intensity_field = intensity_field
@@ -237,9 +237,7 @@ class RosRecording:
     def info(self) -> SourceInfo:
         """Provenance; file hashes are computed on first access (a multi-GB bag takes seconds)."""
         if not self._info.files:
-            self._info.files = [
-                {"path": str(p), "sha256": sha256_file(p), "bytes": p.stat().st_size} for p in self._files if p.is_file()
-            ]
+            self._info.files = [file_record(p) for p in self._files if p.is_file()]
         return self._info
 
     @property
