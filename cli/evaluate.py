@@ -13,12 +13,23 @@ from topotraj.models.zoo.registry import NONLEARNED, check_predictor
 
 from ._common import IMAGE_CHOICES, console, fail, user_errors
 from .progress import make_progress
-from .storage import cache_dir_flag, cache_size_flag, location, storage_option_flag
+from .storage import (
+    cache_dir_flag,
+    cache_size_flag,
+    engine_flag,
+    location,
+    ray_address_flag,
+    storage_option_flag,
+    workers_flag,
+)
 
 if TYPE_CHECKING:  # torch, zarr, matplotlib are imported by the command, not by every topotraj start
     from topotraj.models.predictor import NamedPredictor
+    from topotraj.toolkit.engine import Engine
     from topotraj.toolkit.eval.evaluate import EvalConfig, RecordingResult
     from topotraj.toolkit.shards.store import ShardStore
+
+    from .fleet import PredictorSpec, StoreFailure
 
 SELECTIONS = ("worst", "best", "random")
 """toolkit.eval.pictures.SELECTIONS, written out so the help and the refusal need not import it (tests/test_cli_startup.py
@@ -155,6 +166,9 @@ def eval_command(
     storage_options: Optional[List[str]] = storage_option_flag(),
     cache_dir: Optional[Path] = cache_dir_flag(),
     cache_size: float = cache_size_flag(),
+    engine: str = engine_flag(),
+    workers: int = workers_flag(),
+    ray_address: Optional[str] = ray_address_flag(),
 ) -> None:
     """Evaluate predictors on labelled stores and print a table per recording and overall."""
     data = location(data_text, storage_options, cache_dir, cache_size)
@@ -214,7 +228,14 @@ def eval_command(
 
         for s in stores:
             lidar_source(s)
-    results = run_eval(stores, predictors, config)
+    from topotraj.toolkit.engine import make_engine
+
+    from .fleet import PredictorSpec, report_failures
+
+    spec = PredictorSpec(tuple(model), device, batch_size, tuple(sets), seed)
+    results, stores, failures = run_eval_on(make_engine(engine, workers, ray_address), stores, predictors, config, spec)
+    if not stores:
+        report_failures(failures, "evaluated from", str(data))
     reports = [build_report(p.name, str(data), results[i], config, p.run, p.label) for i, p in enumerate(predictors)]
     print_reports(reports, metric)
     written: list[Path] = []
@@ -241,6 +262,7 @@ def eval_command(
         for path in written:
             path.unlink(missing_ok=True)
         raise
+    report_failures([*failures, *stores], "evaluated from", str(data))
 
 
 def write_outputs(
@@ -315,39 +337,51 @@ def short_names(predictors: list[NamedPredictor]) -> list[str]:
 
 
 def run_eval(stores: list[ShardStore], predictors: list[NamedPredictor], config: EvalConfig) -> list[list[RecordingResult]]:
-    """results[p][s]: predictor p on store s; each store's samples are read once for all predictors.
-    A progress bar per predictor counts samples predicted (over every offset and repeat)."""
-    from topotraj.toolkit.eval.evaluate import evaluate_store, load_batch
+    """results[p][s]: predictor p on store s, in this process; a store that fails raises its error."""
+    from topotraj.toolkit.engine.local import LocalEngine
+    from topotraj.toolkit.errors import StoreError
 
-    per_store = sum(1 if lv == 0 else config.repeats for lv in config.levels_m)
-    results: list[list[RecordingResult]] = [[] for _ in predictors]
-    total = sum(_samples(s) for s in stores) * per_store
-    with make_progress() as bars:
-        tasks = [bars.add_task(f"eval {p.label}", total=total) for p in predictors]
-        for s in stores:
-            batch = load_batch(s, config.num_points)
-            for p, task, out in zip(predictors, tasks, results):
-                out.append(evaluate_store(s, _counted(p, bars, task), config, batch))
+    results, _, failures = run_eval_on(LocalEngine(), stores, predictors, config)
+    if failures:
+        raise StoreError(failures[0].message)
     return results
 
 
-def _counted(p: NamedPredictor, bars, task):
-    """``p.predict`` advancing ``task`` by each call's samples (and within a call, for trained models)."""
-    from topotraj.toolkit.eval.evaluate import check_finite
+def run_eval_on(
+    engine: Engine,
+    stores: list[ShardStore],
+    predictors: list[NamedPredictor],
+    config: EvalConfig,
+    spec: PredictorSpec | None = None,
+) -> tuple[list[list[RecordingResult]], list[ShardStore], list[StoreFailure]]:
+    """(results[p][s], the stores s that were evaluated, the failures): one job per store on ``engine``, each
+    reading its store's samples once for every predictor. ``spec`` opens the predictors in other processes;
+    in this one ``predictors`` are used (without a ``spec`` the engine must run jobs in this process). A
+    progress bar per predictor counts samples predicted (over every offset and repeat)."""
+    from topotraj.toolkit.engine import Job
 
-    base = [bars.tasks[task].completed]
-    if p.learned is not None:
-        p.learned.progress = lambda done, n: bars.update(task, completed=base[0] + done)
+    from .fleet import PredictorSpec, StoreFailure, detached, eval_job, keep_predictors, run_jobs
 
-    def predict(batch):
-        out = p.predict(batch)
-        if p.learned is None:  # trained models check their own output, naming the checkpoint
-            check_finite(out, batch, f"predictor {p.label}", "its inputs (past, route) in this store are incomplete")
-        base[0] += len(batch)
-        bars.update(task, completed=base[0])
-        return out
+    spec = spec or PredictorSpec(tuple(f"in-process:{id(p)}" for p in predictors))
+    keep_predictors(spec, predictors)
+    per_store = sum(1 if lv == 0 else config.repeats for lv in config.levels_m)
+    total = sum(_samples(s) for s in stores) * per_store
+    jobs = [Job(eval_job, (s.path, spec, config), label=str(s.path)) for s in stores]
+    with make_progress() as bars:
+        tasks = [bars.add_task(f"eval {p.label}", total=total) for p in predictors]
 
-    return predict
+        def sink(_: str, k: int, n: int) -> None:
+            bars.advance(tasks[k], n)
+
+        out = run_jobs(engine, jobs, sink)
+    results: list[list[RecordingResult]] = [[] for _ in predictors]
+    ok = []
+    for s, r in zip(stores, out):
+        if not isinstance(r, StoreFailure):
+            ok.append(s)
+            for per, res in zip(results, r):
+                per.append(detached(res, s))
+    return results, ok, [r for r in out if isinstance(r, StoreFailure)]
 
 
 def _samples(store: ShardStore) -> int:

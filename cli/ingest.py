@@ -10,8 +10,8 @@ from rich.markup import escape
 from rich.table import Table
 
 from ._common import console, err_console, fail, finite, positive, require_paths, user_errors
-from .progress import fleet_bar, make_progress, recording_bars, stage_bars
-from .storage import location, storage_option_flag
+from .progress import fleet_bar, make_progress, recording_bars
+from .storage import engine_flag, location, ray_address_flag, storage_option_flag, workers_flag
 
 if TYPE_CHECKING:
     from topotraj.toolkit.ingest import IngestResult
@@ -172,22 +172,29 @@ def label_command(
         None, "--include-current/--exclude-current", help="Ground truth starts at the current keyframe or the next one."
     ),
     storage_options: Optional[List[str]] = storage_option_flag(),
+    engine: str = engine_flag(),
+    workers: int = workers_flag(),
+    ray_address: Optional[str] = ray_address_flag(),
 ) -> None:
     """Recompute the labels of existing stores from their stored poses (the recordings are not read)."""
     data_loc = location(data, storage_options)
     require_paths([data_loc], "a store or the output folder of topotraj ingest")
     require_paths([map_path], "a map (topotraj build-map output) or a click file")
+    from topotraj.toolkit.engine import Job, make_engine
     from topotraj.toolkit.maps.io import load_map
-    from topotraj.toolkit.relabel import relabel_store
     from topotraj.toolkit.shards.store import find_stores
 
-    topomap = load_map(map_path)
+    from .fleet import StoreFailure, label_job, report_failures, run_jobs
+
+    load_map(map_path)  # a bad map: one line before any store is touched
     stores = find_stores(data_loc)
     if not stores:
         fail(f"{data} holds no shard stores (*.zarr); run topotraj ingest first")
-    for path in stores:
-        with stage_bars(path.name) as progress:
-            n = relabel_store(
-                path, topomap, keyframe_spacing_m=keyframe_spacing, include_current=include_current, progress=progress
-            )
-        console.print(f"{path.name}: {n} samples labelled against {map_path.name}")
+    runner = make_engine(engine, workers, ray_address)
+    jobs = [Job(label_job, (p, map_path, keyframe_spacing, include_current), label=str(p)) for p in stores]
+    with make_progress() as bars:
+        results = run_jobs(runner, jobs, recording_bars(bars))
+    for path, n in zip(stores, results):
+        if not isinstance(n, StoreFailure):
+            console.print(f"{path.name}: {n} samples labelled against {map_path.name}")
+    report_failures(results, "labelled in", str(data))

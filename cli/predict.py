@@ -13,7 +13,7 @@ from topotraj.toolkit.shards.remote import RemotePath
 
 from ._common import IMAGE_CHOICES, console, fail, user_errors
 from .progress import make_progress, stage_bars
-from .storage import location, storage_option_flag
+from .storage import engine_flag, location, ray_address_flag, storage_option_flag, workers_flag
 
 if TYPE_CHECKING:  # torch, zarr and the readers are imported by the command, not by every topotraj start
     from topotraj.models.predictor import NamedPredictor
@@ -36,7 +36,15 @@ def predict_command(
     map_path: Optional[Path] = typer.Option(
         None, "--map", help="Topometric map (build-map output or a click file); for a labelled store its own map is the default."
     ),
-    out: Path = typer.Option(..., "-o", "--out", help=f"Predictions file: {' | '.join(FORMATS)} by its suffix."),
+    out: Path = typer.Option(
+        ...,
+        "-o",
+        "--out",
+        help=f"Predictions file: {' | '.join(FORMATS)} by its suffix; for a folder of stores, a folder (one file per store).",
+    ),
+    fmt: str = typer.Option(
+        "csv", "--format", help=f"For a folder of stores: the files' format, {' | '.join(f[1:] for f in FORMATS)}."
+    ),
     export_mcap: Optional[Path] = typer.Option(None, "--export-mcap", help="Also write the predictions as an MCAP for Foxglove."),
     with_lidar: bool = typer.Option(False, "--with-lidar", help="With --export-mcap: add each keyframe's LiDAR scan."),
     image: str = typer.Option("png", "--image", help="With --export-mcap: the BEV image's encoding, png | jpeg."),
@@ -54,11 +62,15 @@ def predict_command(
         None, "--set", help="For a generative model: a sampling setting, e.g. model.sample_steps=2 (repeatable)."
     ),
     storage_options: Optional[List[str]] = storage_option_flag(),
+    engine: str = engine_flag(),
+    workers: int = workers_flag(),
+    ray_address: Optional[str] = ray_address_flag(),
 ) -> None:
     """Predict the path ahead at every keyframe, also the last ones that have no future yet."""
     source = location(source_text, storage_options)
-    if out.suffix not in FORMATS:
-        fail(f"-o {out}: predictions are written as {', '.join(FORMATS)}; pick one of these suffixes")
+    if f".{fmt}" not in FORMATS:
+        fail(f"--format must be one of {', '.join(f[1:] for f in FORMATS)} (got {fmt!r})")
+    folder_out = out.suffix not in FORMATS  # only for a folder of stores, checked below
     if with_lidar and export_mcap is None:
         fail("--with-lidar adds scans to the MCAP export; pass --export-mcap FILE too")
     if image not in IMAGE_CHOICES:
@@ -77,13 +89,39 @@ def predict_command(
 
     predictor = open_predictor(model, device, batch_size, list(overrides or []), seed)
     is_store = source.name.endswith(STORE_SUFFIX) and has_metadata(source)
+    if not is_store and (isinstance(source, RemotePath) or source.is_dir()):
+        from topotraj.toolkit.shards.store import find_stores
+
+        many = find_stores(source)
+        if many:
+            if not folder_out or export_mcap is not None:
+                fail(
+                    f"{source} holds {len(many)} stores: pass -o FOLDER for one predictions file per store (--format picks "
+                    "csv, zarr or json), and export MCAP from one store at a time"
+                )
+            _predict_many(
+                many,
+                predictor,
+                model,
+                device,
+                batch_size,
+                list(overrides or []),
+                seed,
+                map_path,
+                out,
+                fmt,
+                engine,
+                workers,
+                ray_address,
+            )
+            return
+    if folder_out:
+        fail(f"-o {out}: predictions are written as {', '.join(FORMATS)}; pick one of these suffixes")
     if map_path is None:
         map_path = _store_map(source) if is_store else None
         if map_path is None:
             fail(f"{source}: pass --map MAP (a build-map output or the click file of this drive); predictions follow its route")
     topomap = load_map(map_path)
-    if isinstance(source, RemotePath) and not is_store:
-        fail(f"{source} is no shard store; recordings are read from a local or shared file system for now")
     if is_store:
         store = ShardStore(source)
     else:
@@ -127,9 +165,46 @@ def predict_command(
 def _store_map(store: Any) -> Path | None:
     from topotraj.toolkit.shards.store import ShardStore
 
-    attrs = ShardStore(store).attrs.get("map") or {}
-    path = Path(attrs.get("path", "")) if attrs.get("path") else None
-    return path if path is not None and path.exists() else None
+    from .fleet import store_map
+
+    return store_map(ShardStore(store))
+
+
+def _predict_many(
+    stores: list[Any],
+    predictor: NamedPredictor,
+    model: str,
+    device: str,
+    batch_size: int,
+    sets: list[str],
+    seed: int,
+    map_path: Path | None,
+    out: Path,
+    fmt: str,
+    engine: str,
+    workers: int,
+    ray_address: str | None,
+) -> None:
+    """One predictions file per store in the folder ``out`` (``<store name>.<fmt>``), a job per store on the engine."""
+    from topotraj.toolkit.engine import Job, make_engine
+
+    from .fleet import PredictorSpec, StoreFailure, keep_predictors, predict_job, report_failures, run_jobs
+
+    out.mkdir(parents=True, exist_ok=True)
+    spec = PredictorSpec((model,), device, batch_size, tuple(sets), seed)
+    keep_predictors(spec, [predictor])  # this process's jobs use the one already opened
+    jobs = [Job(predict_job, (s, spec, map_path, out / f"{s.name.removesuffix('.zarr')}.{fmt}"), label=str(s)) for s in stores]
+    with make_progress() as bars:
+        task = bars.add_task(f"predict {model}", total=len(jobs))
+        results = run_jobs(make_engine(engine, workers, ray_address), jobs, lambda *_: bars.advance(task))
+    for s, r in zip(stores, results):
+        if not isinstance(r, StoreFailure):
+            n, skipped = r
+            console.print(
+                f"{n} keyframes of {s.name} predicted → {out / (s.name.removesuffix('.zarr') + '.' + fmt)}"
+                + (f"; {skipped} keyframes without a LiDAR scan skipped" if skipped else "")
+            )
+    report_failures(results, "predicted from", str(out))
 
 
 def _ingest(source: Any, work: Path, predictor: NamedPredictor, source_options: SourceOptions) -> ShardStore:

@@ -38,3 +38,24 @@ def location(text: str, options: Optional[List[str]] = None, cache_dir: Optional
     if isinstance(loc, RemotePath) and cache_dir is not None:
         loc = loc.with_cache(str(cache_dir), int(cache_gb * 1024**3))
     return loc
+
+
+def engine_flag(what: str = "stores") -> Any:
+    return typer.Option(
+        "process",
+        "--engine",
+        help=f"Where the {what} are worked on, one job each: local (this process), process (--workers processes), "
+        "ray (a Ray cluster).",
+    )
+
+
+def workers_flag(what: str = "stores") -> Any:
+    return typer.Option(1, "--workers", min=1, help=f"{what.capitalize()} worked on in parallel (--engine process).")
+
+
+def ray_address_flag() -> Any:
+    return typer.Option(
+        None,
+        "--ray-address",
+        help="--engine ray: auto (the cluster of this machine) or ray://HOST:PORT; absent: a local Ray for this run.",
+    )

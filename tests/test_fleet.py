@@ -420,3 +420,68 @@ def test_ray_smoke_retries_a_killed_worker_into_s3(s3, drives, on_s3, tmp_path):
     assert sorted(done) == [0, 1] and any(e[1] == "bev" for e in events)
     assert (tmp_path / "died").exists() and verify_store(good.store) == []
     same_arrays(ShardStore(good.store), ShardStore(on_s3[1]))
+
+
+@pytest.fixture(scope="module")
+def pose_stores(drives, tmp_path_factory):
+    """The two drives ingested without LiDAR (labelled), and a copy of the first with a corrupt chunk."""
+    import shutil
+
+    root = tmp_path_factory.mktemp("pose-stores")
+    maps = [load_map(c) for _, c in drives]
+    for (drive, _), topomap in zip(drives, maps):
+        ingest_recording(drive, root / "ok", topomap, IngestOptions(lidar=False))
+    bad = root / "with-bad"
+    shutil.copytree(root / "ok", bad)
+    first = sorted(bad.glob("*.zarr"))[0]
+    chunk = next(p for p in sorted((first / "past" / "c").rglob("*")) if p.is_file())
+    chunk.write_bytes(b"\0" * chunk.stat().st_size)  # fails its crc32c when read
+    return root / "ok", bad, first.name, drives[0][1]
+
+
+def test_eval_on_the_process_engine_equals_local_and_a_bad_store_fails_alone(pose_stores, tmp_path):
+    ok, bad, bad_name, _ = pose_stores
+    reports = []
+    for engine, data in (("local", ok), ("process", ok), ("process", bad)):
+        report = tmp_path / f"{engine}-{data.name}.json"
+        result = invoke("eval", "--model", "const-vel", "--data", data, "--engine", engine, "--workers", "2", "--report", report)
+        reports.append((result, json.loads(report.read_text())))
+    (a, ra), (b, rb), (c, rc) = reports
+    assert a.exit_code == 0 and b.exit_code == 0, (a.stderr, b.stderr)
+    assert ra["metrics"] == rb["metrics"] and ra["samples"] == rb["samples"] > 0
+    one_error_line(c, "1 of 2 store(s) failed")
+    failed = [line for line in c.stderr.splitlines() if line.startswith("failed:")]
+    assert len(failed) == 1 and bad_name in failed[0]
+    assert [r["name"] for r in rc["recordings"]] == [r["name"] for r in ra["recordings"] if r["name"] + ".zarr" != bad_name]
+
+
+def test_label_and_predict_over_many_stores_on_the_process_engine(pose_stores, tmp_path):
+    import shutil
+
+    ok, _, _, clicks = pose_stores
+    first = sorted(ok.glob("*.zarr"))[0]  # labelled against ``clicks``: two copies of it, relabelled with it
+    for engine in ("local", "process"):
+        for name in (first.name, "copy.zarr"):
+            shutil.copytree(first, tmp_path / engine / name)
+        result = invoke("label", tmp_path / engine, "--map", clicks, "--engine", engine, "--workers", "2")
+        assert result.exit_code == 0 and result.stdout.count("samples labelled") == 2, (result.stderr, result.stdout)
+        result = invoke(
+            "predict",
+            tmp_path / engine,
+            "--model",
+            "const-vel",
+            "-o",
+            tmp_path / f"pred-{engine}",
+            "--engine",
+            engine,
+            "--workers",
+            "2",
+        )
+        assert result.exit_code == 0, (result.exception, result.stderr)
+    for a, b in zip(sorted((tmp_path / "local").glob("*.zarr")), sorted((tmp_path / "process").glob("*.zarr"))):
+        same_arrays(ShardStore(a), ShardStore(b))
+    files = sorted(p.name for p in (tmp_path / "pred-local").iterdir())
+    assert files == sorted([first.name.removesuffix(".zarr") + ".csv", "copy.csv"])
+    for name in files:
+        assert (tmp_path / "pred-local" / name).read_text() == (tmp_path / "pred-process" / name).read_text()
+        assert len((tmp_path / "pred-local" / name).read_text().splitlines()) > 50
