@@ -84,8 +84,11 @@ def run_jobs(engine: Engine, jobs: Sequence[Any], sink: Callable[..., None] | No
 
 
 def report_failures(results: Sequence[Any], what: str, where: str) -> None:
-    """One ``failed:`` line per failed store, then the summary line and exit 1 when any failed."""
+    """One ``failed:`` line per failed store, then the summary line and exit 1 when any failed; a command on one
+    store that failed says only why (one line), as before the engine."""
     failures = [r for r in results if isinstance(r, StoreFailure)]
+    if len(results) == 1 and failures:
+        fail(failures[0].message)
     for f in failures:
         err_console.print(f"[bold red]failed:[/] {escape(f.message)}", highlight=False, soft_wrap=True)
     if failures:

@@ -412,6 +412,9 @@ def _scan_count(source: Path, options: IngestOptions) -> int:
     """Scans (or pose frames, without a LiDAR) of a recording; 0 where it cannot be told cheaply."""
     try:
         rec = open_recording(source, options.source_options)
+        lidar = getattr(rec, "lidar_topic", None)  # a ROS recording: its LiDAR's message count, from the summary
+        if options.lidar and lidar is not None:
+            return int(rec.topics[lidar].count)  # type: ignore[attr-defined]
         return len(rec.scan_times_ns()) if rec.has_lidar and options.lidar else len(rec.pose_track())
     except Exception:  # sizing only: the ingest itself reports what is wrong with the recording
         return 0

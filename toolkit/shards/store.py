@@ -39,9 +39,14 @@ WRITE_CONFIG = ArrayConfig(order="C", write_empty_chunks=True)
 
 
 def compressor(dtype: str) -> BloscCodec:
-    """Blosc zstd level 3; byte-shuffle for multi-byte types. For uint8 rasters shuffling only hurts
-    (a real KITTI BEV: 49 KB/sample unshuffled vs 85 KB bit-shuffled, and faster to decode)."""
-    return BloscCodec(cname="zstd", clevel=3, shuffle="noshuffle" if np.dtype(dtype).itemsize == 1 else "shuffle")
+    """Blosc zstd, byte-shuffled for multi-byte types at level 3. uint8 rasters (the BEV, masks, heatmaps) are
+    unshuffled — shuffling only hurts them (a real KITTI BEV: 49 KB/sample unshuffled vs 85 KB bit-shuffled, and
+    faster to decode) — at level 1: it writes a real BEV shard in half the time of level 3 for the same size
+    (bench/bench_bev_codec.py: 65.8 vs 65.6 kB per keyframe, docs/scaling.md). Each array's ``zarr.json`` records
+    its codec, so stores written at either level read back identically."""
+    if np.dtype(dtype).itemsize == 1:
+        return BloscCodec(cname="zstd", clevel=1, shuffle="noshuffle")
+    return BloscCodec(cname="zstd", clevel=3, shuffle="shuffle")
 
 
 def compressors(dtype: str) -> tuple[BloscCodec, Crc32cCodec]:
