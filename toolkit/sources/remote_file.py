@@ -5,7 +5,8 @@ read in place through ranged GETs, anything else is staged to a local temporary 
   GET, conditional on the ETag seen when the recording was opened (``If-Match``), so a recording replaced
   while it is read fails in one line instead of mixing two files. Small reads (the header, the footer and
   summary, a chunk's message index, a zstd stream's 32 KiB steps through the first bytes of a chunk) fetch
-  at least :data:`MIN_FETCH` bytes, kept in one per-process LRU (:data:`CACHE_BYTES`) that every handle on
+  at least :data:`MIN_FETCH` bytes (more, up to :data:`MAX_AHEAD`, while a handle reads on sequentially), kept in
+  one per-process LRU (:data:`CACHE_BYTES`) that every handle on
   the same object version shares — the summary is read by several readers of one recording and fetched once;
   a large read (a whole chunk, for a scan) fetches exactly the bytes it lacks. :data:`STATS` counts the
   requests and bytes of this process.
@@ -45,6 +46,10 @@ if TYPE_CHECKING:
 MIN_FETCH = 32 * 1024
 """Bytes fetched at least by a small read (the rest read ahead and kept): a zstd stream's read step, and what
 follows a chunk's message index — the next chunk's header and first bytes, read next when it is needed too."""
+
+MAX_AHEAD = 2 * 1024 * 1024
+"""Read-ahead of a handle read sequentially: it doubles from :data:`MIN_FETCH` with each small read that starts
+where the last one ended (a stream through an interleaved chunk), up to this, and falls back on a seek elsewhere."""
 
 LARGE = 256 * 1024
 """A gap in the cache longer than this is fetched exactly and not kept (a whole chunk read for one scan)."""
@@ -205,6 +210,8 @@ class RemoteFile:
         self.pos = 0
         self.closed = False
         self._id = (location.url, str(e_tag))
+        self._ahead = MIN_FETCH  # the next small miss's fetch size (see MAX_AHEAD)
+        self._last_end = -1  # where the last read ended
 
     # -- file protocol ------------------------------------------------------------------------
     def readable(self) -> bool:
@@ -231,8 +238,12 @@ class RemoteFile:
         end = self.size if n is None or n < 0 else min(self.size, self.pos + int(n))
         if end <= self.pos:
             return b""
+        if self.pos == self._last_end:
+            self._ahead = min(MAX_AHEAD, self._ahead * 2)
+        else:
+            self._ahead = MIN_FETCH
         data = self._range(self.pos, end)
-        self.pos = end
+        self.pos = self._last_end = end
         return data
 
     def readinto(self, b: Any) -> int:
@@ -271,8 +282,9 @@ class RemoteFile:
         return data
 
     def _range(self, start: int, end: int) -> bytes:
-        """Bytes [start, end): kept segments as they are, each gap fetched in one request — at least
-        :data:`MIN_FETCH` bytes and kept when it is small, exactly and not kept when it is large."""
+        """Bytes [start, end): kept segments as they are, each gap fetched in one request — at least the
+        read-ahead (:data:`MIN_FETCH` up to :data:`MAX_AHEAD`) and kept when it is small, exactly and not kept when
+        it is large."""
         out = bytearray()
         pos = start
         while pos < end:
@@ -287,7 +299,7 @@ class RemoteFile:
             if gap_end - pos > LARGE:
                 out += self._get(pos, gap_end)
             else:
-                got = self._get(pos, min(limit, max(gap_end, pos + MIN_FETCH)))
+                got = self._get(pos, min(limit, max(gap_end, pos + self._ahead)))
                 _segments.keep(self._id, pos, got)
                 out += got[: gap_end - pos]
             pos = gap_end
