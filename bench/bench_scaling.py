@@ -1,6 +1,6 @@
 """Scaling of ingest across engines and workers, local disk against a local S3 server; and a fleet run end to end.
 
-    .venv/bin/python bench/bench_scaling.py [--recordings 6] [--length 150] [--points 2000] [--part scaling|fleet|all]
+    .venv/bin/python bench/bench_scaling.py [--recordings 6] [--length 150] [--points 2000] [--frames N] [--part scaling|fleet|all]
 
 Starts moto's S3 server in a subprocess on 127.0.0.1, writes ``--recordings`` generated ROS 2 MCAP drives
 (:func:`topotraj.toolkit.synth.plain_drive.write_plain_recording`: 10 Hz NavSatFix + Imu + uniform random
@@ -56,10 +56,13 @@ def start_server() -> tuple[subprocess.Popen, str]:
     return proc, f"http://127.0.0.1:{port}"
 
 
-def write_fleet(root: Path, n: int, length_m: float, points: int) -> list[tuple[Path, Path]]:
+def write_fleet(root: Path, n: int, length_m: float, points: int, frames: int | None) -> list[tuple[Path, Path]]:
     from topotraj.toolkit.synth.plain_drive import write_plain_recording
 
-    return [write_plain_recording(root / f"drive_{i:02d}.mcap", seed=100 + i, length_m=length_m, points=points) for i in range(n)]
+    return [
+        write_plain_recording(root / f"drive_{i:02d}.mcap", seed=100 + i, length_m=length_m, points=points, frames=frames)
+        for i in range(n)
+    ]
 
 
 def scaling(fleet: list[tuple[Path, Path]], urls: list[str], root: Path) -> None:
@@ -149,6 +152,7 @@ def main() -> None:
     ap.add_argument("--recordings", type=int, default=6)
     ap.add_argument("--length", type=float, default=150.0, help="metres of road per recording (at least one 60-180 m straight)")
     ap.add_argument("--points", type=int, default=2000)
+    ap.add_argument("--frames", type=int, default=None, help="only the first this many 10 Hz frames of each drive")
     ap.add_argument("--part", choices=("scaling", "fleet", "all"), default="all")
     args = ap.parse_args()
 
@@ -163,7 +167,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             root = Path(tmp)
             t0 = time.perf_counter()
-            fleet = write_fleet(root / "drives", args.recordings, args.length, args.points)
+            fleet = write_fleet(root / "drives", args.recordings, args.length, args.points, args.frames)
             urls = []
             for mcap, _ in fleet:
                 s3.upload_file(str(mcap), "raw", f"drives/{mcap.name}")
