@@ -171,7 +171,7 @@ def _resume_key(source_path: Path, options: IngestOptions, topomap: TopoMap | No
     """What a partial store must have been started with to be resumed."""
     blob = json.dumps(
         {
-            "source": str(source_path.resolve()),
+            "source": str(source_path if isinstance(source_path, RemotePath) else source_path.resolve()),
             "grid": options.grid.to_dict(),
             "labels": options.labels.to_dict(),
             "map": None if topomap is None else topomap.meta.get("sha256"),
@@ -263,7 +263,7 @@ def write_bev(group, rec, scan_index: np.ndarray, start: int, options: IngestOpt
 
 
 def ingest_recording(
-    source_path: Path | str,
+    source_path: Path | str | RemotePath,
     out_dir: Any,
     topomap: TopoMap | None = None,
     options: IngestOptions | None = None,
@@ -280,12 +280,12 @@ def ingest_recording(
     SIGKILL leaves it, and the next run discards or resumes it).
     """
     options = options or IngestOptions()
-    source_path = Path(source_path)
-    rec = open_recording(source_path, options.source_options)
+    source: Path = parse_location(source_path)  # or a RemotePath (s3://...): named and hashed by its URL alone
+    rec = open_recording(source, options.source_options)
     name = name or rec.info.name
     final = store_path(parse_location(out_dir), name)
     with writing(str(final), only_write_errors=True):  # a full disk or read-only -o: one line naming the store
-        return _ingest_into(final, source_path, rec, topomap, options, progress)
+        return _ingest_into(final, source, rec, topomap, options, progress)
 
 
 def _ingest_into(
@@ -451,6 +451,9 @@ def _scan_count(source: Path, options: IngestOptions) -> int:
     """Scans (or pose frames, without a LiDAR) of a recording; 0 where it cannot be told cheaply."""
     try:
         rec = open_recording(source, options.source_options)
+        lidar = getattr(rec, "lidar_topic", None)  # a ROS recording: its LiDAR's message count, from the summary
+        if options.lidar and lidar is not None:
+            return int(rec.topics[lidar].count)  # type: ignore[attr-defined]
         return len(rec.scan_times_ns()) if rec.has_lidar and options.lidar else len(rec.pose_track())
     except Exception:  # sizing only: the ingest itself reports what is wrong with the recording
         return 0
