@@ -46,6 +46,7 @@ class ModelConfig:
 
     name: str = "topotraj"  # a name of models/zoo/registry.py (the schema's enum lists the same)
     past_channel: bool = False  # beyond the paper: the past trajectory as a 5th input channel
+    history_frames: int = 0  # beyond the paper: the BEVs of N previous keyframes, motion-compensated (3·N planes more)
     stem_channels: int = 32
     stem_stride: int = 1
     blocks: tuple[int, ...] = (3, 6, 6, 3)

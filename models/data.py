@@ -7,11 +7,14 @@ batch into float on the device — 4× less host memory traffic and a faster han
     loader = DataLoader(ds, batch_size=64, sampler=BlockShuffleSampler(ds, seed=0), num_workers=2)
     for batch in loader:
         x = to_model_input(batch, device)        # (B, 4, 300, 400) float32: BEV / 255 ⊕ route mask
+                                                 # [⊕ past mask] [⊕ history / 255]: input_channels(cfg)
 
 Each item is a dict of numpy arrays (ego metres, x right, y forward):
     bev          uint8   (3, H, W)        intensity, height, density · 255
     route_mask   uint8   (H, W)           0/1, input channel 4
     past_mask    uint8   (H, W)           0/1, optional input channel 5 (``past_channel=True``)
+    history      uint8   (3·N, H, W)      optional: the BEVs of the N previous keyframes in this keyframe's
+                                          ego frame, nearest first (``history_frames=N``; toolkit/bev/history.py)
     traj_mask    uint8   (h, w)           0/1 road-segmentation target (h, w = H/4, W/4)
     heatmap      float32 (F, h, w)        one Gaussian per waypoint
     target_uv    float32 (F, 2)           normalised waypoint coordinates (SPEC §4)
@@ -33,6 +36,7 @@ import torch
 from torch.utils.data import Dataset, Sampler
 
 from topotraj.models.config import AugmentConfig
+from topotraj.toolkit.bev.history import history_sources, warp_history
 from topotraj.toolkit.errors import ConfigError, StoreError
 from topotraj.toolkit.grid import BevGrid
 from topotraj.toolkit.labels.meaning import check_same_meaning, sample_meaning
@@ -74,6 +78,8 @@ class TrajectoryDataset(Dataset):
             whatever the number of workers.
         cache_blocks: decoded 64-sample BEV blocks kept per process (pair with :class:`BlockShuffleSampler`).
         past_channel: also draw the past trajectory as ``past_mask`` (a fifth input channel).
+        history_frames: also give the BEVs of the N previous keyframes, motion-compensated (``history``, 3·N
+            planes); zero planes where a keyframe has fewer than N predecessors (:mod:`topotraj.toolkit.bev.history`).
     """
 
     def __init__(
@@ -83,6 +89,7 @@ class TrajectoryDataset(Dataset):
         seed: int = 0,
         cache_blocks: int = 4,
         past_channel: bool = False,
+        history_frames: int = 0,
     ):
         paths = [p for s in stores for p in find_stores(s)]
         if not paths:
@@ -90,11 +97,12 @@ class TrajectoryDataset(Dataset):
         self.handles = [_StoreHandle(p) for p in paths]
         self.augment = augment
         self.past_channel = past_channel
+        self.history_frames = int(history_frames)
         self.seed = int(seed)
         self.epoch = 0
         self.cache_blocks = cache_blocks
         self._small_cache: dict[int, dict[str, np.ndarray]] = {}
-        self._bev_cache: dict[tuple[int, int], np.ndarray] = {}
+        self._bev_cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         counts, grids, params, meanings = [], [], [], []
         for h in self.handles:
             st = h.get()
@@ -132,25 +140,41 @@ class TrajectoryDataset(Dataset):
         return s, int(index - self.offsets[s])
 
     def _small(self, s: int) -> dict[str, np.ndarray]:
-        """The store's small per-sample arrays (geometry, keyframe map), read once per process."""
+        """The store's small per-sample arrays (geometry, keyframe map; with history the previous keyframes and
+        their warps, ``history_kf`` (N, F) and ``history_warp`` (N, F, 2, 3)), read once per process."""
         if s not in self._small_cache:
             st = self.handles[s].get()
-            self._small_cache[s] = {n: st.read(n) for n in ("sample_keyframe", "future", "past", "route", "route_past")}
+            small = {n: st.read(n) for n in ("sample_keyframe", "future", "past", "route", "route_past")}
+            if self.history_frames:
+                small["history_kf"], small["history_warp"] = history_sources(
+                    st.read("keyframes/pose"),
+                    small["sample_keyframe"],
+                    self.history_frames,
+                    self.grid,
+                    self.params.keyframe_spacing_m,
+                )
+            self._small_cache[s] = small
         return self._small_cache[s]
 
-    def _bev_block(self, s: int, b: int) -> np.ndarray:
-        """BEV rows of the samples of block ``b`` (64 samples) of store ``s``, one contiguous read."""
+    def _bev_block(self, s: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """(keyframes (M,) sorted, their BEV rows (M, 3, H, W)): those of the samples of block ``b`` (64 samples) of
+        store ``s`` and, with history, of the keyframes before them; one contiguous read."""
         key = (s, b)
         if key not in self._bev_cache:
             st = self.handles[s].get()
-            kf = self._small(s)["sample_keyframe"][b * SAMPLES_PER_SHARD : (b + 1) * SAMPLES_PER_SHARD]
-            lo, hi = int(kf.min()), int(kf.max()) + 1
+            small = self._small(s)
+            rows = slice(b * SAMPLES_PER_SHARD, (b + 1) * SAMPLES_PER_SHARD)
+            kf = small["sample_keyframe"][rows]
+            if self.history_frames:
+                previous = small["history_kf"][rows]
+                kf = np.concatenate([kf, previous[previous >= 0]])
+            need = np.unique(kf)
+            lo, hi = int(need[0]), int(need[-1]) + 1
             bev = st.array("bev")[lo:hi]
             if len(self._bev_cache) >= self.cache_blocks:
                 self._bev_cache.pop(next(iter(self._bev_cache)))  # oldest first
-            rows = kf - lo
             # samples are consecutive keyframes almost always: keep a view, copy only when they are not
-            self._bev_cache[key] = bev if np.array_equal(rows, np.arange(len(bev))) else bev[rows]
+            self._bev_cache[key] = (need, bev if len(need) == hi - lo else bev[need - lo])
         return self._bev_cache[key]
 
     def __getitem__(self, index: int) -> dict[str, np.ndarray]:
@@ -179,6 +203,8 @@ class TrajectoryDataset(Dataset):
         }
         if self.past_channel:
             out["past_mask"] = np.empty((n, h, w), np.uint8)
+        if self.history_frames:
+            out["history"] = np.empty((n, 3 * self.history_frames, h, w), np.uint8)
         for j, index in enumerate(indices):
             s, row = self.locate(int(index))
             b, r = divmod(row, SAMPLES_PER_SHARD)
@@ -192,10 +218,18 @@ class TrajectoryDataset(Dataset):
             )
             future, past = small["future"][row], small["past"][row]
             route, route_past = small["route"][row], small["route_past"][row]
-            bev = self._bev_block(s, b)[r]
+            have, rows = self._bev_block(s, b)
+            bev = rows[np.searchsorted(have, small["sample_keyframe"][row])]
+            if self.history_frames:
+                previous = small["history_kf"][row]
+                # rows of absent keyframes are never read (warp_history zeroes their planes): any index serves
+                prev_rows = rows[np.searchsorted(have, np.maximum(previous, have[0]))]
+                warp_history(prev_rows, small["history_warp"][row], previous >= 0, out=out["history"][j])
             if flip:
                 future, past, route, route_past = (_mirror(a) for a in (future, past, route, route_past))
                 bev = bev[:, :, ::-1]
+                if self.history_frames:  # the same mirror as the current BEV: the history is in its frame already
+                    out["history"][j] = out["history"][j][:, :, ::-1].copy()
             if offset:
                 route, route_past = shift_route_x(route, offset), shift_route_x(route_past, offset)
             out["bev"][j] = bev
@@ -235,14 +269,17 @@ def input_batch(
     grid: BevGrid,
     params: LabelParams,
     past_channel: bool = False,
+    history: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Model inputs for N samples outside training (no augmentation): ``bev`` uint8 (N, 3, H, W) as
-    stored, the route halves (N, R, 2) and past (N, P, 2) in ego metres → the arrays
-    :func:`to_model_input` takes."""
+    stored, the route halves (N, R, 2) and past (N, P, 2) in ego metres, ``history`` uint8 (N, 3·F, H, W)
+    from :func:`read_history` for a model with history frames → the arrays :func:`to_model_input` takes."""
     n, (h, w) = len(bev), grid.shape
     out = {"bev": np.ascontiguousarray(bev), "route_mask": np.empty((n, h, w), np.uint8)}
     if past_channel:
         out["past_mask"] = np.empty((n, h, w), np.uint8)
+    if history is not None:
+        out["history"] = np.ascontiguousarray(history)
     for j in range(n):
         draw_inputs(out, j, route_past[j], route[j], past[j], grid, params)
     return out
@@ -317,9 +354,12 @@ def collate(batch: dict[str, np.ndarray] | list[dict[str, np.ndarray]]) -> dict[
 
 def to_model_input(batch: dict[str, torch.Tensor], device: torch.device | str = "cpu") -> torch.Tensor:
     """(B, 4, H, W) float32 on ``device``: BEV / 255 ⊕ route mask (⊕ past mask when the batch has one:
-    (B, 5, H, W)); the conversion happens on the device."""
+    (B, 5, H, W); ⊕ history / 255 when it has one: 3·F planes more, ``backbone.input_channels``); the
+    conversion happens on the device."""
     bev = batch["bev"].to(device, non_blocking=True)
     planes = [bev.float().div_(255.0), batch["route_mask"].to(device, non_blocking=True).unsqueeze(1).float()]
     if "past_mask" in batch:
         planes.append(batch["past_mask"].to(device, non_blocking=True).unsqueeze(1).float())
+    if "history" in batch:
+        planes.append(batch["history"].to(device, non_blocking=True).float().div_(255.0))
     return torch.cat(planes, dim=1)

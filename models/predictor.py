@@ -25,6 +25,7 @@ from topotraj.models.training.checkpoint import load_checkpoint, resolve_checkpo
 from topotraj.models.zoo import ZooModel, build_model
 from topotraj.models.zoo.generative import GENERATIVE, SAMPLING_KEYS
 from topotraj.models.zoo.registry import check_predictor
+from topotraj.toolkit.bev.history import history_sources, warp_history
 from topotraj.toolkit.errors import ConfigError, StoreError, reason
 from topotraj.toolkit.eval.evaluate import EvalBatch, check_finite
 from topotraj.toolkit.eval.prediction import Prediction
@@ -107,6 +108,7 @@ class LearnedPredictor:
         model: a zoo model (``forward`` + ``modes``) on ``device``.
         grid, params: what the model was trained on; stores that disagree are refused.
         past_channel: draw the past mask as a fifth channel.
+        history_frames: give the model the BEVs of this many previous keyframes (:func:`read_history`).
         progress: ``progress(done, total)`` after each chunk.
         seed: seeds the generative models' sampling (with the store and keyframe of each row).
     """
@@ -123,8 +125,10 @@ class LearnedPredictor:
         progress: Callable[[int, int], None] | None = None,
         channels_last: bool = False,
         seed: int = 0,
+        history_frames: int = 0,
     ):
         self.model, self.grid, self.params, self.seed = model, grid, params, seed
+        self.history_frames = history_frames
         self.device = torch.device(device)
         self.channels_last = channels_last
         if channels_last:
@@ -154,6 +158,7 @@ class LearnedPredictor:
             progress=progress,
             channels_last=channels_last,
             seed=seed,
+            history_frames=loaded.cfg.model.history_frames,
         )
         predictor.source = str(loaded.checkpoint)
         return predictor
@@ -194,9 +199,13 @@ class LearnedPredictor:
     def _inputs(self, batch: EvalBatch, rows: slice | np.ndarray) -> dict[str, np.ndarray]:
         if batch.store is None or batch.keyframe is None:
             raise ValueError("a learned predictor reads the BEV: the EvalBatch needs its store and keyframe rows")
-        bev = read_bev_rows(batch.store, batch.keyframe[rows])
+        keyframes = batch.keyframe[rows]
+        bev = read_bev_rows(batch.store, keyframes)
+        history = (
+            read_history(batch.store, keyframes, self.history_frames, self.grid, self.params) if self.history_frames else None
+        )
         return input_batch(
-            bev, batch.route_past[rows], batch.route[rows], batch.past[rows], self.grid, self.params, self.past_channel
+            bev, batch.route_past[rows], batch.route[rows], batch.past[rows], self.grid, self.params, self.past_channel, history
         )
 
     def __call__(self, batch: EvalBatch) -> Prediction:
@@ -245,6 +254,23 @@ def read_bev_rows(store: ShardStore, keyframes: np.ndarray) -> np.ndarray:
     if hi - lo <= 2 * len(k) + 8:
         return arr[lo:hi][k - lo]
     return np.stack([arr[int(i)] for i in k])
+
+
+def read_history(store: ShardStore, keyframes: np.ndarray, frames: int, grid: BevGrid, params: LabelParams) -> np.ndarray:
+    """(N, 3·F, H, W) uint8: the history planes of ``keyframes`` (N,) of ``store`` outside training — the BEVs of
+    the F previous keyframes warped into each keyframe's frame, as the training loader makes them."""
+    keyframes = np.asarray(keyframes, np.int64)
+    previous, warps = history_sources(store.read("keyframes/pose"), keyframes, frames, grid, params.keyframe_spacing_m)
+    h, w = grid.shape
+    out = np.zeros((len(keyframes), 3 * frames, h, w), np.uint8)
+    present = previous >= 0
+    if present.any():
+        need = np.unique(previous[present])
+        rows = read_bev_rows(store, need)
+        for i in range(len(keyframes)):
+            prev_rows = rows[np.searchsorted(need, np.maximum(previous[i], need[0]))]
+            warp_history(prev_rows, warps[i], present[i], out=out[i])
+    return out
 
 
 @dataclass

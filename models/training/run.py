@@ -213,6 +213,7 @@ def _data(req: TrainRequest, env: dist_env.DistEnv, device: torch.device, note: 
         Augment(cfg.augment.flip_p, cfg.augment.route_shift_m),
         seed=cfg.train.seed,
         past_channel=cfg.model.past_channel,
+        history_frames=cfg.model.history_frames,
     )
     if len(ds) == 0:
         raise StoreError(
@@ -331,7 +332,15 @@ def _setup(
         note(f"resuming {req.out} at epoch {book.epoch + 1}" + (f", batch {book.batches_done + 1}" if book.batches_done else ""))
     settings = StepSettings(device, cfg.train.grad_clip, amp_dtype, channels_last)
     predictor = LearnedPredictor(
-        core, ds.grid, ds.params, device, cfg.train.val_batch_size, cfg.model.past_channel, amp_dtype, channels_last=channels_last
+        core,
+        ds.grid,
+        ds.params,
+        device,
+        cfg.train.val_batch_size,
+        cfg.model.past_channel,
+        amp_dtype,
+        channels_last=channels_last,
+        history_frames=cfg.model.history_frames,
     )
     session = Session(
         cfg,

@@ -63,7 +63,7 @@ class PixorFPN(nn.Module):
     """Stem + bottleneck stages c2..c5 + FPN; ``forward`` returns (p, c5).
 
     Args:
-        in_channels: input planes (4: BEV ⊕ route mask; 5 with the past channel).
+        in_channels: input planes (4: BEV ⊕ route mask; + 1 with the past channel, + 3 per history frame).
         stem_channels: width of the two 3×3 stem convs (paper 32).
         stem_stride: 1 (paper), 2 (first stem conv stride 2) or 4 (space-to-depth ×2, then a stride-2 conv; `lite`).
         blocks: bottlenecks per stage (paper [3, 6, 6, 3]).
@@ -144,8 +144,8 @@ def check_stride(backbone: PixorFPN, target_scale: float, where: str = "the mode
 
 
 def input_channels(cfg: Config) -> int:
-    """4 (BEV ⊕ route mask), 5 with the past channel."""
-    return 5 if cfg.model.past_channel else 4
+    """4 (BEV ⊕ route mask), one more with the past channel, 3 more per history frame (``models.data.to_model_input``)."""
+    return 4 + int(cfg.model.past_channel) + 3 * cfg.model.history_frames
 
 
 def backbone_from_config(cfg: Config, target_scale: float) -> PixorFPN:
