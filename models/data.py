@@ -273,7 +273,7 @@ def input_batch(
 ) -> dict[str, np.ndarray]:
     """Model inputs for N samples outside training (no augmentation): ``bev`` uint8 (N, 3, H, W) as
     stored, the route halves (N, R, 2) and past (N, P, 2) in ego metres, ``history`` uint8 (N, 3·F, H, W)
-    from :func:`read_history` for a model with history frames → the arrays :func:`to_model_input` takes."""
+    from ``predictor.read_with_history`` for a model with history frames → the arrays :func:`to_model_input` takes."""
     n, (h, w) = len(bev), grid.shape
     out = {"bev": np.ascontiguousarray(bev), "route_mask": np.empty((n, h, w), np.uint8)}
     if past_channel:

@@ -108,7 +108,7 @@ class LearnedPredictor:
         model: a zoo model (``forward`` + ``modes``) on ``device``.
         grid, params: what the model was trained on; stores that disagree are refused.
         past_channel: draw the past mask as a fifth channel.
-        history_frames: give the model the BEVs of this many previous keyframes (:func:`read_history`).
+        history_frames: give the model the BEVs of this many previous keyframes (:func:`read_with_history`).
         progress: ``progress(done, total)`` after each chunk.
         seed: seeds the generative models' sampling (with the store and keyframe of each row).
     """
@@ -129,6 +129,7 @@ class LearnedPredictor:
     ):
         self.model, self.grid, self.params, self.seed = model, grid, params, seed
         self.history_frames = history_frames
+        self._poses: dict[str, np.ndarray] = {}  # keyframes/pose of each store read, for the history planes
         self.device = torch.device(device)
         self.channels_last = channels_last
         if channels_last:
@@ -200,10 +201,14 @@ class LearnedPredictor:
         if batch.store is None or batch.keyframe is None:
             raise ValueError("a learned predictor reads the BEV: the EvalBatch needs its store and keyframe rows")
         keyframes = batch.keyframe[rows]
-        bev = read_bev_rows(batch.store, keyframes)
-        history = (
-            read_history(batch.store, keyframes, self.history_frames, self.grid, self.params) if self.history_frames else None
-        )
+        if self.history_frames:
+            key = str(batch.store.path)
+            if key not in self._poses:
+                self._poses = {key: batch.store.read("keyframes/pose")}  # the last store only: eval goes store by store
+            poses = self._poses[key]
+            bev, history = read_with_history(batch.store, keyframes, self.history_frames, self.grid, self.params, poses)
+        else:
+            bev, history = read_bev_rows(batch.store, keyframes), None
         return input_batch(
             bev, batch.route_past[rows], batch.route[rows], batch.past[rows], self.grid, self.params, self.past_channel, history
         )
@@ -256,21 +261,30 @@ def read_bev_rows(store: ShardStore, keyframes: np.ndarray) -> np.ndarray:
     return np.stack([arr[int(i)] for i in k])
 
 
-def read_history(store: ShardStore, keyframes: np.ndarray, frames: int, grid: BevGrid, params: LabelParams) -> np.ndarray:
-    """(N, 3·F, H, W) uint8: the history planes of ``keyframes`` (N,) of ``store`` outside training — the BEVs of
-    the F previous keyframes warped into each keyframe's frame, as the training loader makes them."""
+def read_with_history(
+    store: ShardStore,
+    keyframes: np.ndarray,
+    frames: int,
+    grid: BevGrid,
+    params: LabelParams,
+    poses: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """BEV (N, 3, H, W) and history planes (N, 3·F, H, W), uint8, of ``keyframes`` (N,) of ``store`` outside
+    training: the BEVs of the F previous keyframes warped into each keyframe's frame, as the training loader makes
+    them (:mod:`topotraj.toolkit.bev.history`). The rows of the keyframes and of their predecessors are read once
+    (consecutive keyframes share most of them). ``poses``: the store's ``keyframes/pose`` when the caller has it."""
     keyframes = np.asarray(keyframes, np.int64)
-    previous, warps = history_sources(store.read("keyframes/pose"), keyframes, frames, grid, params.keyframe_spacing_m)
-    h, w = grid.shape
-    out = np.zeros((len(keyframes), 3 * frames, h, w), np.uint8)
+    poses = store.read("keyframes/pose") if poses is None else poses
+    previous, warps = history_sources(poses, keyframes, frames, grid, params.keyframe_spacing_m)
     present = previous >= 0
-    if present.any():
-        need = np.unique(previous[present])
-        rows = read_bev_rows(store, need)
-        for i in range(len(keyframes)):
-            prev_rows = rows[np.searchsorted(need, np.maximum(previous[i], need[0]))]
-            warp_history(prev_rows, warps[i], present[i], out=out[i])
-    return out
+    need = np.unique(np.concatenate([keyframes, previous[present]]))
+    rows = read_bev_rows(store, need)
+    h, w = grid.shape
+    history = np.empty((len(keyframes), 3 * frames, h, w), np.uint8)
+    for i in range(len(keyframes)):
+        prev_rows = rows[np.searchsorted(need, np.maximum(previous[i], need[0]))]  # absent ones are not read
+        warp_history(prev_rows, warps[i], present[i], out=history[i])
+    return rows[np.searchsorted(need, keyframes)], history
 
 
 @dataclass
