@@ -4,7 +4,8 @@
 
 Works chunk by chunk: memory is bounded by the chunk size, whatever the recording's length. The
 inputs are built by the same function labelling uses (:func:`keyframe_context`), so a keyframe that
-is also a sample gets exactly the inputs evaluation gives it. Sinks write a zarr store, a CSV or a
+is also a sample gets exactly the inputs evaluation gives it; a learned predictor reads the BEV rows (and, with
+``model.history_frames``, those of the previous keyframes and their poses) from the batch's store itself. Sinks write a zarr store, a CSV or a
 JSON file as the chunks arrive.
 """
 
