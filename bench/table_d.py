@@ -2,6 +2,7 @@
 the runs' log.csv. Prints Markdown; nothing is filled in that no report holds (a missing value is "—").
 
     .venv/bin/python bench/table_d.py --out reproduce      # reads OUT/eval-d/, OUT/runs-d/
+    .venv/bin/python bench/table_d.py --out reproduce --eval eval-d1 --runs runs-d-snap
 """
 
 from __future__ import annotations
@@ -68,8 +69,10 @@ def fmt(metrics: dict | None, key: str) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--eval", default="eval-d", help="folder of the reports under --out (table_d.sh's EVAL)")
+    ap.add_argument("--runs", default="runs-d", help="folder of the run folders under --out (table_d.sh's RUNS)")
     args = ap.parse_args()
-    ev, runs = args.out / "eval-d", args.out / "runs-d"
+    ev, runs = args.out / args.eval, args.out / args.runs
     rep, split = reports(ev), turns(ev)
     names = sorted({n for seq in rep.values() for n in seq}, key=lambda n: (n in ("const-vel", "route"), n))
     keys = [("FDE", "FDE (top mode)"), ("minADE_1", "minADE₁"), ("HitRate_1", "HitRate₁"), ("minADE_5", "minADE₅")]
