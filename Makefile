@@ -16,8 +16,9 @@ $(STAMP): pyproject.toml setup.py
 	$(BIN)/pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# Two workers, one per core, each taking whole files (tests/conftest.py says why and which go first).
 test: lint typecheck
-	$(BIN)/pytest tests
+	$(BIN)/pytest tests -n 2 --dist loadfile
 
 # The edit loop: the unit tests alone, without lint, types or the end-to-end runs (tests/conftest.py says which).
 test-fast: setup

@@ -38,12 +38,45 @@ INTEGRATION_MODULES = frozenset({"test_cli_pipeline", "test_synth_cli", "test_us
 INTEGRATION_FIXTURES = frozenset({"stores", "lidar_pair", "lidar_store"})
 
 
+# `make test` runs `pytest -n 2 --dist loadfile` (pytest-xdist): two worker processes, one per core, each taking
+# whole test files, so a module's fixtures (stores, trained runs, servers) are built once. Each worker computes on one
+# thread: torch, OpenMP and BLAS read these before they start their pools, and the processes a test starts inherit
+# them (two workers of two threads each on two cores only wait for each other).
+XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER")
+if XDIST_WORKER:
+    for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
+
+# The files that take longest, longest first (from `pytest --durations`; docs/testing.md): under xdist they are handed out first, so
+# that the short files fill the end and neither worker is left with a long one while the other idles. A file not
+# listed follows in the usual order; a wrong guess here costs time, never a result.
+LONG_FILES = (
+    "test_training",
+    "test_train_trust",
+    "test_use_model",
+    "test_generative",
+    "test_cli_pipeline",
+    "test_fleet",
+    "test_bad_outputs",
+    "test_click",
+)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    torch = sys.modules.get("torch")  # imported before this file by a plugin: its pool is already sized
+    if XDIST_WORKER and torch is not None:
+        torch.set_num_threads(1)
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
         module = getattr(item, "module", None)
         name = module.__name__ if module is not None else ""
         if name in INTEGRATION_MODULES or INTEGRATION_FIXTURES & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.integration)
+    if XDIST_WORKER:  # every worker sorts its collection alike, as xdist requires
+        rank = {name: i for i, name in enumerate(LONG_FILES)}
+        items.sort(key=lambda item: rank.get(Path(str(item.fspath)).stem, len(rank)))
 
 
 def make_lidar_drive(root: Path, length_m: float = 400.0, seed: int = 5, points: int = 2000, drive: int = 9000):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
 
@@ -37,6 +38,12 @@ def stores(tmp_path_factory):
         out[f"{name}_drive"] = drive
     out["unlabelled"] = ingest_recording(out["val_drive"], root / "unlabelled", None).store
     return out
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 def states_equal(a: dict, b: dict) -> bool:
@@ -162,7 +169,7 @@ def test_two_process_ddp_on_gloo(stores, tmp_path):
             "--nproc-per-node",
             "2",
             "--master-port",
-            "29533",
+            str(free_port()),  # another worker (pytest -n 2) or another checkout's suite may be training at once
             "-m",
             "topotraj.cli.app",
             "train",
