@@ -30,13 +30,17 @@ from topotraj.models.zoo.diffusion import (
 )
 from topotraj.schemas import errors as schema_errors
 from topotraj.toolkit.grid import BevGrid
-from topotraj.toolkit.ingest import ingest_recording, load_map
+from topotraj.toolkit.ingest import IngestOptions, ingest_recording, load_map
 from topotraj.toolkit.labels.samples import LabelParams
 
 NAMES = ("topotraj-diffusion", "topotraj-flow")
 TINY_GRID = BevGrid(x_min_m=-8.0, y_min_m=-4.0, x_max_m=8.0, y_max_m=12.0, cell_m=0.16)  # 100 × 100 cells
 SMALL = ["model.num_samples=6", "model.sample_steps=2", "model.anchors=4", "model.denoiser_layers=1"]
-FAST = ["train.batch_size=16", "train.val_batch_size=32", *SMALL]
+# The CLI runs train on stores of a small grid (51.2 m × 38.4 m at 0.32 m: 160 × 120 cells, a sixth of the paper's),
+# which the config states; what is asserted does not depend on it.
+STORE_GRID = BevGrid(x_min_m=-25.6, y_min_m=-12.8, x_max_m=25.6, y_max_m=25.6, cell_m=0.32)
+ON_STORE_GRID = ["grid.x_min_m=-25.6", "grid.y_min_m=-12.8", "grid.x_max_m=25.6", "grid.y_max_m=25.6", "grid.cell_m=0.32"]
+FAST = ["train.batch_size=16", "train.val_batch_size=32", *SMALL, *ON_STORE_GRID]
 RUNNER = CliRunner()
 
 
@@ -255,7 +259,7 @@ def stores(tmp_path_factory):
     out = {}
     for name, seed, length in (("train", 3, 120), ("val", 4, 80)):
         drive, clicks = make_lidar_drive(root / f"rec_{name}", length_m=length, seed=seed, drive=9200 + seed, points=500)
-        out[name] = ingest_recording(drive, root / name, load_map(clicks)).store
+        out[name] = ingest_recording(drive, root / name, load_map(clicks), IngestOptions(grid=STORE_GRID)).store
     return out
 
 

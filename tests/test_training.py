@@ -22,21 +22,27 @@ from topotraj.models.zoo.registry import MODEL_NAMES
 from topotraj.schemas import errors as schema_errors
 from topotraj.toolkit.errors import ConfigError
 from topotraj.toolkit.grid import BevGrid
-from topotraj.toolkit.ingest import ingest_recording, load_map
+from topotraj.toolkit.ingest import IngestOptions, ingest_recording, load_map
 
 FAST = ["train.batch_size=16", "train.val_batch_size=32"]
+# The stores here are rasterised on a smaller grid than the paper's (51.2 m × 38.4 m at 0.32 m: 160 × 120 cells, a
+# sixth of its 400 × 300, and of the compute), which the config states in TRAIN; nothing asserted here depends on it.
+GRID = BevGrid(x_min_m=-25.6, y_min_m=-12.8, x_max_m=25.6, y_max_m=25.6, cell_m=0.32)
+TRAIN = [*FAST, "grid.x_min_m=-25.6", "grid.y_min_m=-12.8", "grid.x_max_m=25.6", "grid.y_max_m=25.6", "grid.cell_m=0.32"]
 
 
 @pytest.fixture(scope="module")
 def stores(tmp_path_factory):
-    """Two small labelled LiDAR stores (train, val) and one without labels."""
+    """Two small labelled LiDAR stores (train, val) and one without labels, on GRID; the train drive on the paper grid."""
     root = tmp_path_factory.mktemp("train")
     out = {}
     for name, seed, length in (("train", 3, 190), ("val", 4, 160)):
         drive, clicks = make_lidar_drive(root / f"rec_{name}", length_m=length, seed=seed, drive=9100 + seed)
-        out[name] = ingest_recording(drive, root / name, load_map(clicks)).store
-        out[f"{name}_drive"] = drive
-    out["unlabelled"] = ingest_recording(out["val_drive"], root / "unlabelled", None).store
+        out[name] = ingest_recording(drive, root / name, load_map(clicks), IngestOptions(grid=GRID)).store
+        out[f"{name}_drive"], out[f"{name}_clicks"] = drive, clicks
+    out["unlabelled"] = ingest_recording(out["val_drive"], root / "unlabelled", None, IngestOptions(grid=GRID)).store
+    # the train drive on the paper grid too, for the overfit test (its numbers were taken there)
+    out["train_paper"] = ingest_recording(out["train_drive"], root / "paper", load_map(out["train_clicks"])).store
     return out
 
 
@@ -95,7 +101,7 @@ def test_config_file_and_grid_check(tmp_path):
 
 def test_lite_overfits_a_few_samples(stores):
     torch.manual_seed(0)
-    ds = TrajectoryDataset([stores["train"]], NO_AUGMENT)
+    ds = TrajectoryDataset([stores["train_paper"]], NO_AUGMENT)
     batch = collate(ds.__getitems__(list(range(0, 40, 10))))  # 4 samples
     cfg = load_config("lite", ["model.dropout=0.0", "loss.waypoint=20"])
     model, crit = build_model(cfg, ds.grid, ds.params)
@@ -123,7 +129,7 @@ def test_lite_overfits_a_few_samples(stores):
 
 
 def _request(stores, out, cfg_overrides=(), **kw):
-    cfg = load_config("lite", [*FAST, *cfg_overrides])
+    cfg = load_config("lite", [*TRAIN, *cfg_overrides])
     return TrainRequest(data=[stores["train"]], out=out, cfg=cfg, command=["test"], **kw)
 
 
@@ -181,7 +187,7 @@ def test_two_process_ddp_on_gloo(stores, tmp_path):
             tmp_path / "ddp",
             "--epochs",
             "1",
-            *sum((["--set", s] for s in FAST), []),
+            *sum((["--set", s] for s in TRAIN), []),
         ],
         capture_output=True,
         text=True,
@@ -203,7 +209,7 @@ def test_two_process_ddp_on_gloo(stores, tmp_path):
 @pytest.mark.parametrize("name", MODEL_NAMES)
 def test_every_model_trains_and_evaluates_through_the_cli(stores, tmp_path, name):
     run = tmp_path / name
-    sets = sum((["--set", s] for s in FAST), [])
+    sets = sum((["--set", s] for s in TRAIN), [])
     out = topotraj(
         "train", "--data", stores["train"], "--val", stores["val"], "--out", run, "--model", name, "--epochs", "1", *sets
     ).stdout
@@ -252,7 +258,7 @@ def test_covernet_loads_a_trajectory_set_file(stores, tmp_path):
         "1",
         "--set",
         f"model.covernet_trajset={json.dumps(str(tmp_path / 'set.npy'))}",
-        *sum((["--set", s] for s in FAST), []),
+        *sum((["--set", s] for s in TRAIN), []),
     )
     assert "prepended the vehicle position" in out.stdout + out.stderr
     state = torch.load(tmp_path / "run/checkpoints/last.pt", weights_only=True)
@@ -282,7 +288,7 @@ def test_bad_training_input_is_refused_in_one_line(stores, tmp_path):
     )
     # a folder that holds another run: nothing is overwritten
     run = tmp_path / "run"
-    topotraj("train", "--data", stores["train"], "--out", run, "--epochs", "1", *sum((["--set", s] for s in FAST), []))
+    topotraj("train", "--data", stores["train"], "--out", run, "--epochs", "1", *sum((["--set", s] for s in TRAIN), []))
     before = (run / "checkpoints/last.pt").stat().st_mtime_ns
     _one_line_failure(topotraj("train", "--data", stores["train"], "--out", run, "--epochs", "1", check=False), "--resume")
     _one_line_failure(
@@ -295,7 +301,7 @@ def test_bad_training_input_is_refused_in_one_line(stores, tmp_path):
             "--epochs",
             "3",
             "--resume",
-            *sum((["--set", s] for s in FAST), []),
+            *sum((["--set", s] for s in TRAIN), []),
             check=False,
         ),
         "train.epochs: 1 → 3",
@@ -310,7 +316,7 @@ def test_bad_training_input_is_refused_in_one_line(stores, tmp_path):
             "--epochs",
             "1",
             "--resume",
-            *sum((["--set", s] for s in FAST), []),
+            *sum((["--set", s] for s in TRAIN), []),
             check=False,
         ),
         "training stores",
