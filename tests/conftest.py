@@ -47,18 +47,20 @@ if XDIST_WORKER:
     for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         os.environ.setdefault(_var, "1")
 
-# The files that take longest, longest first (from `pytest --durations`; docs/testing.md): under xdist they are handed out first, so
-# that the short files fill the end and neither worker is left with a long one while the other idles. A file not
-# listed follows in the usual order; a wrong guess here costs time, never a result.
+# The files that take longest, longest first (from `pytest --durations`; docs/testing.md): under xdist they are handed
+# out first, so that the short files fill the end and neither worker is left with a long one while the other idles. A
+# file not listed follows in the usual order; a wrong guess here costs time, never a result.
 LONG_FILES = (
-    "test_training",
-    "test_train_trust",
     "test_use_model",
+    "test_training",
     "test_generative",
-    "test_cli_pipeline",
+    "test_synth_cli",
     "test_fleet",
-    "test_bad_outputs",
-    "test_click",
+    "test_cli_pipeline",
+    "test_ingest_batches",
+    "test_train_trust",
+    "test_store",
+    "test_zoo",
 )
 
 
