@@ -290,7 +290,8 @@ def test_bad_training_input_is_refused_in_one_line(stores, tmp_path):
     run = tmp_path / "run"
     topotraj("train", "--data", stores["train"], "--out", run, "--epochs", "1", *sum((["--set", s] for s in TRAIN), []))
     before = (run / "checkpoints/last.pt").stat().st_mtime_ns
-    _one_line_failure(topotraj("train", "--data", stores["train"], "--out", run, "--epochs", "1", check=False), "--resume")
+    sets = sum((["--set", s] for s in TRAIN), [])
+    _one_line_failure(topotraj("train", "--data", stores["train"], "--out", run, "--epochs", "1", *sets, check=False), "--resume")
     _one_line_failure(
         topotraj(
             "train",

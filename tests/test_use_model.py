@@ -198,14 +198,21 @@ def _mcap_to_rosbag2(mcap: Path, out: Path) -> Path:
     return out
 
 
-@pytest.mark.parametrize("kind", ["mcap", "bag", "rosbag2"])
-def test_predict_on_synthetic_ros_recordings(world, tmp_path, kind):
-    """ROS 2 MCAP and ROS 1 bag (topotraj's synth writers), ROS 2 bag folder (rosbags' writer): a
-    prediction for every keyframe of each."""
+@pytest.fixture(scope="module")
+def ros_recordings(tmp_path_factory):
+    """One synthetic drive written as a ROS 2 MCAP and a ROS 1 bag by one synth run (the ray casting done once)."""
     from topotraj.toolkit.synth.synthesise import SynthRequest, synthesise
 
+    out = tmp_path_factory.mktemp("ros") / "rec"
+    return synthesise(SynthRequest(out=out, formats=("mcap", "bag"), length_m=90, seed=3, keyframes_only=True, name="m"))
+
+
+@pytest.mark.parametrize("kind", ["mcap", "bag", "rosbag2"])
+def test_predict_on_synthetic_ros_recordings(world, ros_recordings, tmp_path, kind):
+    """ROS 2 MCAP and ROS 1 bag (topotraj's synth writers), ROS 2 bag folder (rosbags' writer): a
+    prediction for every keyframe of each."""
+    paths = ros_recordings
     fmt = "bag" if kind == "bag" else "mcap"
-    paths = synthesise(SynthRequest(out=tmp_path / "rec", formats=(fmt,), length_m=90, seed=3, keyframes_only=True, name="m"))
     recording = _mcap_to_rosbag2(paths["mcap"], tmp_path / "ros2bag") if kind == "rosbag2" else paths[fmt]
     topotraj("predict", recording, "--model", world["run"], "--map", paths["hmi_csv"], "-o", tmp_path / "p.zarr")
     g = zarr.open_group(str(tmp_path / "p.zarr"), mode="r")
