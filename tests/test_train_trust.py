@@ -252,7 +252,8 @@ def test_sigkill_in_the_first_checkpoint_write_restarts_cleanly(stores, referenc
     assert not (out / "checkpoints/last.pt").exists() and list(out.rglob(".best.pt.tmp-*"))
     res = RUNNER.invoke(app, ["train", "--data", str(stores["train"]), "--out", str(out), "--resume", *cli_sets()])
     assert res.exit_code == 0, res.output
-    assert "stopped before its first checkpoint; starting it again" in res.output
+    # the note names the run folder first: rich wraps it at 80 columns where the path is long (xdist's popen-gwN/)
+    assert "stopped before its first checkpoint; starting it again" in " ".join(res.output.split())
     assert not list(out.rglob("*.tmp-*"))
     assert_same_run(reference[2], out)
     shutil.rmtree(out / "checkpoints")  # as after a kill in epoch 1: a plain rerun starts again too
