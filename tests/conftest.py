@@ -61,6 +61,10 @@ LONG_FILES = (
     "test_train_trust",
     "test_store",
     "test_zoo",
+    "test_verdicts",
+    "test_bad_outputs",
+    "test_history",
+    "test_lidar_packets",
 )
 
 
