@@ -26,6 +26,7 @@ def train_epilog() -> str:
         examples(
             "topotraj train --data shards/ --val val_shards/ --out runs/lite",
             "topotraj train --data shards/ --out runs/mtp --model mtp --epochs 30 --set train.threads=1",
+            "topotraj train --out runs/lite --resume",
         )
         + "\n\n\b\nModels (--model):\n"
         + models
@@ -34,14 +35,22 @@ def train_epilog() -> str:
 
 @user_errors
 def train_command(
-    data: List[str] = typer.Option(
-        ..., "--data", help="Training stores or folders of stores, also s3://bucket/prefix (repeatable)."
+    data: Optional[List[str]] = typer.Option(
+        None,
+        "--data",
+        help="Training stores or folders of stores, also s3://bucket/prefix (repeatable); with --resume: the run's own.",
     ),
     out: Path = typer.Option(..., "--out", help="Run folder: config, run.json, log.csv, checkpoints/."),
     val: Optional[List[str]] = typer.Option(
-        None, "--val", help="Validation stores or folders (repeatable, also s3://...); best.pt tracks their FDE."
+        None,
+        "--val",
+        help="Validation stores or folders (repeatable, also s3://...); best.pt tracks their FDE; with --resume: the run's own.",
     ),
-    config: str = typer.Option("lite", "--config", help=f"A shipped profile ({' | '.join(PROFILES)}) or a TOML file."),
+    config: Optional[str] = typer.Option(
+        None,
+        "--config",
+        help=f"A shipped profile ({' | '.join(PROFILES)}) or a TOML file (default lite; with --resume: the run's config.toml).",
+    ),
     model: Optional[str] = typer.Option(
         None, "--model", help=f"Model name: {' | '.join(MODEL_NAMES)} (default: the config's, topotraj); listed below."
     ),
@@ -52,16 +61,21 @@ def train_command(
     seed: Optional[int] = typer.Option(
         None, "--seed", min=0, help="Seed of initialisation, sampling and augmentation (train.seed)."
     ),
-    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from checkpoints/last.pt."),
+    resume: bool = typer.Option(
+        False,
+        "--resume",
+        help="Continue the run in --out from checkpoints/last.pt with its own stores and config; flags given change them (named).",
+    ),
     overrides: Optional[List[str]] = typer.Option(None, "--set", help="Override a config value: section.key=value (repeatable)."),
-    device: str = typer.Option("cpu", "--device", help="cpu | cuda (| cuda:N)."),
+    device: Optional[str] = typer.Option(None, "--device", help="cpu | cuda (| cuda:N); default cpu, with --resume the run's."),
     storage_options: Optional[List[str]] = storage_option_flag(),
     cache_dir: Optional[Path] = cache_dir_flag(),
     cache_size: float = cache_size_flag(),
 ) -> None:
     """Train a model on labelled LiDAR stores; every epoch writes checkpoints/last.pt (and best.pt)."""
-    from topotraj.models.config import load_config
+    from topotraj.models.config import apply_overrides, config_from_dict, load_config
     from topotraj.models.training.run import TrainingInterrupted, TrainRequest
+    from topotraj.models.training.run_folder import read_run
 
     sets = list(overrides or [])
     if model:
@@ -70,10 +84,30 @@ def train_command(
         sets.append(f"train.epochs={epochs}")
     if seed is not None:
         sets.append(f"train.seed={seed}")
-    cfg = load_config(config, sets)
-    data_locs = [location(d, storage_options, cache_dir, cache_size) for d in data]
+    saved = read_run(out) if resume else None
+    if saved is not None:  # the run's own config, stores and device; a flag given changes them (train checks and names it)
+        cfg = (
+            load_config(config, sets)
+            if config
+            else config_from_dict(
+                apply_overrides(saved["config"], sets),
+                f"the config of {out / 'run.json'}" + (f" with --set {' '.join(sets)}" if sets else ""),
+            )
+        )
+        data = data or [str(s["path"]) for s in saved["stores"]]
+        val = val if val else [str(s["path"]) for s in saved.get("val_stores", [])]
+        device = device or ("cuda" if str(saved.get("device", "cpu")).startswith("cuda") else "cpu")
+    else:
+        if not data:
+            fail(
+                f"--resume: {out} holds no training run (no run.json) to continue; start it with --data STORES"
+                if resume
+                else "--data is required: the training stores (the output folder of topotraj ingest)"
+            )
+        cfg = load_config(config or "lite", sets)
+    data_locs = [location(d, storage_options, cache_dir, cache_size) for d in data or []]
     val_locs = [location(v, storage_options, cache_dir, cache_size) for v in val or []]
-    req = TrainRequest(data=data_locs, out=out, cfg=cfg, val=val_locs, resume=resume, device=device, until_epoch=until)
+    req = TrainRequest(data=data_locs, out=out, cfg=cfg, val=val_locs, resume=resume, device=device or "cpu", until_epoch=until)
     try:
         train_with_bars(req)
     except TrainingInterrupted as e:  # 130 for SIGINT, 143 for SIGTERM, as a shell reports a signal

@@ -272,6 +272,62 @@ def test_until_then_resume_keeps_the_best_epoch_without_val(stores, reference, t
     assert_same_run(reference[3], tmp_path / "split")
 
 
+def test_resume_with_no_other_flag_continues_with_the_runs_own_config_and_stores(stores, reference, tmp_path):
+    """Issue 22: ``train --out RUN --resume`` alone takes data, config and device from the run; repeating a flag
+    with the run's value is fine; the result is the uninterrupted run's, tensor by tensor."""
+    out = tmp_path / "r"
+    run(stores, out, until_epoch=1)
+    res = RUNNER.invoke(app, ["train", "--out", str(out), "--resume"])
+    assert res.exit_code == 0, res.output
+    assert "resuming" in res.output and " changed " not in res.output, res.output
+    assert_same_run(reference[2], out)
+    run(stores, tmp_path / "again", until_epoch=1)
+    res = RUNNER.invoke(
+        app, ["train", "--out", str(tmp_path / "again"), "--resume", "--epochs", "2", "--set", "train.batch_size=8"]
+    )
+    assert res.exit_code == 0 and " changed " not in res.output, res.output
+    assert_same_run(reference[2], tmp_path / "again")
+
+
+def test_resume_names_a_changed_learning_rate_and_applies_it(stores, tmp_path):
+    out = tmp_path / "r"
+    run(stores, out, epochs=3, until_epoch=1)
+    before = torch.load(out / "checkpoints/last.pt", weights_only=True)["optimizer"]["param_groups"][0]
+    res = RUNNER.invoke(app, ["train", "--out", str(out), "--resume", "--until", "2", "--set", "train.lr=5e-7"])
+    assert res.exit_code == 0, res.output
+    assert "with train.lr changed 1e-06 → 5e-07" in res.output, res.output
+    state = torch.load(out / "checkpoints/last.pt", weights_only=True)
+    group = state["optimizer"]["param_groups"][0]
+    assert group["max_lr"] == pytest.approx(before["max_lr"] / 2) and group["min_lr"] == pytest.approx(before["min_lr"] / 2)
+    assert state["config"]["train"]["lr"] == 5e-7 and state["epoch"] == 2
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["config"]["train"]["lr"] == 5e-7 and meta["resumes"] == [{"epoch": 1, "changed": {"train.lr": [1e-6, 5e-7]}}]
+    res = RUNNER.invoke(app, ["train", "--out", str(out), "--resume"])  # the changed value is now the run's own
+    assert res.exit_code == 0 and " changed " not in res.output, res.output
+
+
+@pytest.mark.parametrize(
+    "flags, named",
+    [
+        (["--set", "model.d_model=16"], "model.d_model: 8 → 16 cannot change mid-run (the weights are those of the model"),
+        (["--epochs", "5"], "train.epochs: 2 → 5 cannot change mid-run (the one-cycle schedule spans"),
+        (["--set", "train.seed=3"], "train.seed: 0 → 3 cannot change mid-run"),
+    ],
+)
+def test_resume_refuses_what_cannot_change_mid_run(stores, tmp_path, flags, named):
+    out = tmp_path / "r"
+    run(stores, out, until_epoch=1)
+    before = (out / "checkpoints/last.pt").read_bytes()
+    assert named in error_line(RUNNER.invoke(app, ["train", "--out", str(out), "--resume", *flags]))
+    assert (out / "checkpoints/last.pt").read_bytes() == before
+
+
+def test_resume_of_a_folder_without_a_run_says_so(tmp_path):
+    line = error_line(RUNNER.invoke(app, ["train", "--out", str(tmp_path / "none"), "--resume"]))
+    assert "holds no training run (no run.json)" in line
+    assert "--data is required" in error_line(RUNNER.invoke(app, ["train", "--out", str(tmp_path / "x")]))
+
+
 # -- 3. non-finite ---------------------------------------------------------------------------------
 
 

@@ -40,7 +40,7 @@ from topotraj.toolkit.version import TOOL_VERSION
 from . import distributed as dist_env
 from .checkpoint import RESUME_KEYS, checkpoint_dir, load_checkpoint, save_checkpoint, store_identity, write_json, write_text
 from .engine import EpochSums, NonFinite, StepSettings, train_one_epoch, validate
-from .run_folder import check_resume, has_checkpoint, prepare_run_folder, read_log, run_lock, write_log
+from .run_folder import Change, check_resume, has_checkpoint, prepare_run_folder, read_log, run_lock, write_log
 from .schedule import build_optimizer, build_scheduler
 from .stop import StopRequest, stop_on_signals
 
@@ -290,7 +290,13 @@ class Session:
 
 
 def _setup(
-    req: TrainRequest, env: dist_env.DistEnv, device: torch.device, data: Data, state: dict | None, note
+    req: TrainRequest,
+    env: dist_env.DistEnv,
+    device: torch.device,
+    data: Data,
+    state: dict | None,
+    note,
+    changes: list[Change] | None = None,
 ) -> tuple[Session, Book]:
     cfg, ds = req.cfg, data.ds
     if state is not None:
@@ -328,7 +334,12 @@ def _setup(
         torch.set_rng_state(state["rng"]["torch"])
         if device.type == "cuda" and "cuda" in state["rng"]:
             torch.cuda.set_rng_state(state["rng"]["cuda"], device)
-        note(f"resuming {req.out} at epoch {book.epoch + 1}" + (f", batch {book.batches_done + 1}" if book.batches_done else ""))
+        apply_changes(optimizer, scheduler, changes or [])
+        note(
+            f"resuming {req.out} at epoch {book.epoch + 1}"
+            + (f", batch {book.batches_done + 1}" if book.batches_done else "")
+            + (f" with {', '.join(map(str, changes))}" if changes else "")
+        )
     settings = StepSettings(device, cfg.train.grad_clip, amp_dtype, channels_last)
     predictor = LearnedPredictor(
         core, ds.grid, ds.params, device, cfg.train.val_batch_size, cfg.model.past_channel, amp_dtype, channels_last=channels_last
@@ -352,6 +363,25 @@ def _setup(
         buffers,
     )
     return session, book
+
+
+def apply_changes(
+    optimizer: torch.optim.Optimizer, scheduler: torch.optim.lr_scheduler.OneCycleLR, changes: list[Change]
+) -> None:
+    """What a resume changes in the restored optimiser and schedule: ``train.lr`` scales the one-cycle curve's
+    peak, start and end (and the current rate) by new / old, so the schedule goes on at the new height;
+    ``train.weight_decay`` replaces the decay. The other changeable values are read from the config each step."""
+    for c in changes:
+        if c.key == "train.lr":
+            ratio = float(c.after) / float(c.before)
+            for group in optimizer.param_groups:
+                for k in ("lr", "initial_lr", "max_lr", "min_lr"):
+                    if k in group:
+                        group[k] *= ratio
+            scheduler._last_lr = [float(g["lr"]) for g in optimizer.param_groups]  # what get_last_lr() reports
+        elif c.key == "train.weight_decay":
+            for group in optimizer.param_groups:
+                group["weight_decay"] = float(c.after)
 
 
 def _write_run_files(s: Session, book: Book) -> None:
@@ -503,11 +533,20 @@ def train(
         dist_env.barrier(env)
         if not env.is_main:
             resume = req.resume and has_checkpoint(out)
-        state = None
+        state, changes = None, None
         if resume:
             state = load_checkpoint(checkpoint_dir(out) / "last.pt", require=RESUME_KEYS)
-            check_resume(json.loads((out / "run.json").read_text()), data.meta, out)
-        s, book = _setup(req, env, device, data, state, note)
+            # against the checkpoint's config: the values its weights, optimiser and schedule were made with
+            previous = {**json.loads((out / "run.json").read_text()), "config": state["config"]}
+            changes = check_resume(previous, data.meta, out)
+            if changes:
+                data.meta["resumes"] = [
+                    *previous.get("resumes", []),
+                    {"epoch": int(state["epoch"]), "changed": {c.key: [c.before, c.after] for c in changes}},
+                ]
+            elif previous.get("resumes"):
+                data.meta["resumes"] = previous["resumes"]
+        s, book = _setup(req, env, device, data, state, note, changes)
         if env.is_main:
             _write_run_files(s, book)
         flush = torch.set_flush_denormal(device.type == "cpu")

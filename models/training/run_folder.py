@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import shutil
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Iterator
 
 from topotraj.toolkit.errors import ConfigError, StoreError, reason
 from topotraj.toolkit.files import exclusive_lock
@@ -44,6 +46,20 @@ def run_lock(out: Path) -> Iterator[Path]:
     with exclusive_lock(lock, busy):
         remove_temporaries(out)
         yield lock
+
+
+def read_run(out: Path) -> dict | None:
+    """The run.json of ``out`` (None when there is none); a damaged one is one line."""
+    path = Path(out) / "run.json"
+    if not path.exists():
+        return None
+    try:
+        doc = json.loads(path.read_text())
+        if not isinstance(doc, dict) or not isinstance(doc.get("config"), dict) or not isinstance(doc.get("stores"), list):
+            raise ValueError("no config or stores")
+    except (OSError, ValueError) as e:
+        raise StoreError(f"{path} is unreadable ({reason(e, 100)}); start a new --out (the run cannot be continued)") from None
+    return doc
 
 
 def has_checkpoint(out: Path) -> bool:
@@ -85,24 +101,74 @@ def _store_diff(kind: str, before: list[dict], now: list[dict]) -> str | None:
     return f"{kind}: {', '.join(names_a) or 'none'} → {', '.join(names_b) or 'none'}"
 
 
-def check_resume(previous: dict, now: dict, out: Path) -> None:
-    """Refuse a resume whose config or data differ from the run's, saying what differs."""
-    diffs = []
-    for sec in sorted(set(previous["config"]) | set(now["config"])):
-        a, b = previous["config"].get(sec), now["config"].get(sec)
+# What may change when a run is resumed (named in one line); everything else cannot change mid-run.
+CHANGEABLE_TRAIN = ("lr", "grad_clip", "weight_decay", "threads", "workers", "val_batch_size")
+CHANGEABLE_SECTIONS = ("loss", "augment")
+FIXED_WHY = {
+    "model": "the weights are those of the model the run started with",
+    "grid": "the model was built for the run's grid",
+    "train.epochs": "the one-cycle schedule spans the run's epochs; --until E stops earlier",
+    "train": "the schedule, the sample order and the numerics were fixed when the run started",
+}
+
+
+@dataclass(frozen=True)
+class Change:
+    """One config value a resume changes: ``key`` (``section.name``), the run's value and the new one."""
+
+    key: str
+    before: Any
+    after: Any
+
+    def __str__(self) -> str:
+        return f"{self.key} changed {_fmt(self.before)} → {_fmt(self.after)}"
+
+
+def _fmt(v: Any) -> str:
+    return f"{v:g}" if isinstance(v, float) else repr(v)
+
+
+def config_diffs(before: dict, after: dict) -> list[Change]:
+    """Every value that differs between two config documents (``profile``, a label, is not compared)."""
+    out = []
+    for sec in sorted((set(before) | set(after)) - {"profile"}):
+        a, b = before.get(sec), after.get(sec)
         if isinstance(a, dict) and isinstance(b, dict):
-            diffs += [f"{sec}.{k}: {a.get(k)!r} → {b.get(k)!r}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+            out += [Change(f"{sec}.{k}", a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
         elif a != b:
-            diffs.append(f"{sec}: {a!r} → {b!r}")
+            out.append(Change(sec, a, b))
+    return out
+
+
+def changeable(key: str) -> bool:
+    section, _, name = key.partition(".")
+    return section in CHANGEABLE_SECTIONS or (section == "train" and name in CHANGEABLE_TRAIN)
+
+
+def _why(key: str) -> str:
+    return FIXED_WHY.get(key) or FIXED_WHY.get(key.partition(".")[0], "it was fixed when the run started")
+
+
+def check_resume(previous: dict, now: dict, out: Path) -> list[Change]:
+    """The changes a resume makes to the run's config (``previous``: run.json with the checkpoint's config;
+    ``now``: what this command resolved), allowed ones returned; a change that cannot be made mid-run (model,
+    grid, schedule, other stores) is refused in one line naming the values and why."""
+    changes = config_diffs(previous["config"], now["config"])
+    fixed = [c for c in changes if not changeable(c.key)]
+    refused = [f"{c.key}: {_fmt(c.before)} → {_fmt(c.after)}" for c in fixed]
     for kind, key in (("training stores", "stores"), ("validation stores", "val_stores")):
         d = _store_diff(kind, previous.get(key, []), now.get(key, []))
         if d:
-            diffs.append(d)
-    if diffs:
-        raise ConfigError(
-            f"--resume {out}: the run was started with other settings ({'; '.join(diffs[:6])}); "
-            "resume with the original ones or start a new --out"
+            refused.append(d)
+    if refused:
+        whys = list(dict.fromkeys(_why(c.key) for c in fixed)) + (
+            ["a run trains on its own stores"] if len(refused) > len(fixed) else []
         )
+        raise ConfigError(
+            f"--resume {out}: {'; '.join(refused[:6])} cannot change mid-run ({'; '.join(whys)}); "
+            "leave those flags out to continue with the run's own settings, or start a new --out"
+        )
+    return [c for c in changes if changeable(c.key)]
 
 
 def write_log(path: Path, rows: list[dict[str, float]]) -> None:
