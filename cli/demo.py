@@ -10,12 +10,12 @@ from __future__ import annotations
 import shutil
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Optional
 
 import typer
 from rich.table import Table
 
-from ._common import console, positive, user_errors
+from ._common import console, fail, positive, user_errors
 from .evaluate import comparison_table, run_eval, short_names
 from .progress import stage_bars
 from .train import train_with_bars
@@ -53,6 +53,11 @@ def demo_command(
     overwrite: bool = typer.Option(
         False, "--overwrite", help="Retrain from scratch instead of continuing the run an earlier demo left."
     ),
+    model: Optional[str] = typer.Option(
+        None,
+        "--model",
+        help="Evaluate this trained model instead of training one (e.g. pretrained:kitti-sim-lite, or a run folder): no training drive.",
+    ),
 ) -> None:
     """Synthesise a training and a test drive with their clicked maps, build-map → ingest → train lite →
     eval against const-vel and route (route offsets 0 and 1 m) → reports, pictures, plot and MCAP."""
@@ -60,40 +65,50 @@ def demo_command(
     from topotraj.models.nonlearned import NONLEARNED
     from topotraj.models.predictor import open_predictor
     from topotraj.models.training.run import TrainRequest
+    from topotraj.models.zoo.registry import check_predictor
     from topotraj.toolkit.eval.evaluate import EvalConfig, find_eval_stores
     from topotraj.toolkit.eval.pictures import PicturedModel, write_pictures
     from topotraj.toolkit.eval.plots import offset_plot
     from topotraj.toolkit.eval.report import build_report, write_report, write_rows_csv
     from topotraj.toolkit.export.recording import export_results
 
+    if model:
+        check_predictor(model)
+        if model in NONLEARNED:
+            fail(f"--model {model}: the demo compares a trained model with {' and '.join(NONLEARNED)}; pass a trained one")
     started = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     console.rule("[bold]topotraj demo")
     stores = {}
-    for role, s, length in (("train", seed, length_m), ("test", seed + 2, test_length_m)):
+    roles = (("train", seed, length_m), ("test", seed + 2, test_length_m))
+    for role, s, length in roles[1:] if model else roles:
         stores[role] = _drive(out, role, s, length)
-    console.print(
-        f"3. train lite ({epochs} epochs{'' if paper_input else ', past keyframes as a 5th channel'}) on the train drive"
-    )
-    run = out / "run"
-    cfg = load_config("lite", [f"train.epochs={epochs}", f"train.seed={seed}", *([] if paper_input else DEMO_SETTINGS)])
-    if overwrite and run.exists():
-        shutil.rmtree(run)
-    # a run left by an earlier demo continues (or, when complete, is reused) as topotraj train --resume would
-    train_with_bars(
-        TrainRequest(
-            data=[stores["train"]],
-            out=run,
-            cfg=cfg,
-            device=device,
-            resume=(run / "checkpoints" / "last.pt").exists(),
-            command=["topotraj", "demo", "--out", str(out)],
+    if model:
+        console.print(f"3. no training: the trained model is {model}")
+        predictors: list[NamedPredictor] = [open_predictor(model, device)]
+    else:
+        console.print(
+            f"3. train lite ({epochs} epochs{'' if paper_input else ', past keyframes as a 5th channel'}) on the train drive"
         )
-    )
-    # last.pt: nothing was selected on the test drive
-    predictors: list[NamedPredictor] = [open_predictor(str(run / "checkpoints" / "last.pt"), device)]
+        run = out / "run"
+        cfg = load_config("lite", [f"train.epochs={epochs}", f"train.seed={seed}", *([] if paper_input else DEMO_SETTINGS)])
+        if overwrite and run.exists():
+            shutil.rmtree(run)
+        # a run left by an earlier demo continues (or, when complete, is reused) as topotraj train --resume would
+        train_with_bars(
+            TrainRequest(
+                data=[stores["train"]],
+                out=run,
+                cfg=cfg,
+                device=device,
+                resume=(run / "checkpoints" / "last.pt").exists(),
+                command=["topotraj", "demo", "--out", str(out)],
+            )
+        )
+        # last.pt: nothing was selected on the test drive
+        predictors = [open_predictor(str(run / "checkpoints" / "last.pt"), device)]
+        predictors[0].label = f"{predictors[0].name} (lite, {epochs} epochs)"
     predictors += [open_predictor(m) for m in NONLEARNED]
-    predictors[0].label = f"{predictors[0].name} (lite, {epochs} epochs)"
     config = EvalConfig(levels_m=(0.0, 1.0), repeats=3, variant="paper", seed=seed)
     test = find_eval_stores(stores["test"], None)
     results = run_eval(test, predictors, config)

@@ -95,7 +95,7 @@ def eval_command(
     model: List[str] = typer.Option(
         ...,
         "--model",
-        help=f"Predictor: {' | '.join(NONLEARNED)}, or a run folder / checkpoint of topotraj train. Repeat to compare several.",
+        help=f"Predictor: {' | '.join(NONLEARNED)}, a run folder / checkpoint of topotraj train, or pretrained:NAME (shipped). Repeat to compare several.",
     ),
     data_text: str = typer.Option(
         ..., "--data", help="A store or the output folder of topotraj ingest (also s3://bucket/prefix)."

@@ -32,7 +32,11 @@ def predict_command(
         metavar="SOURCE",
         help="A recording ingest reads (KITTI raw drive, .mcap, .bag, ROS2 bag folder) or a store (*.zarr, also s3://...).",
     ),
-    model: str = typer.Option(..., "--model", help=f"A run folder / checkpoint of topotraj train, or {' | '.join(NONLEARNED)}."),
+    model: str = typer.Option(
+        ...,
+        "--model",
+        help=f"A run folder / checkpoint of topotraj train, pretrained:NAME (shipped), or {' | '.join(NONLEARNED)}.",
+    ),
     map_path: Optional[Path] = typer.Option(
         None, "--map", help="Topometric map (build-map output or a click file); for a labelled store its own map is the default."
     ),

@@ -21,6 +21,7 @@ from torch import nn
 from topotraj.models.config import Config, apply_overrides, config_from_dict
 from topotraj.models.data import input_batch, to_model_input
 from topotraj.models.nonlearned import NONLEARNED, predict
+from topotraj.models.shipped import is_pretrained, pretrained_checkpoint
 from topotraj.models.training.checkpoint import load_checkpoint, resolve_checkpoint
 from topotraj.models.zoo import ZooModel, build_model
 from topotraj.models.zoo.generative import GENERATIVE, SAMPLING_KEYS
@@ -52,12 +53,13 @@ class LoadedModel:
 
 
 def load_model(path: Path | str, device: str | torch.device = "cpu", overrides: Sequence[str] = ()) -> LoadedModel:
-    """A run folder (its best checkpoint) or a checkpoint file → the model on ``device``.
+    """A run folder (its best checkpoint), a checkpoint file or a shipped model (``pretrained:NAME``,
+    :mod:`topotraj.models.shipped`) → the model on ``device``; every checkpoint is checked the same way.
 
     ``overrides``: ``model.key=value`` changes of how a generative model samples (``SAMPLING_KEYS``), applied
     to generative models only; any other key would not fit the trained weights and is refused.
     """
-    ckpt_path = resolve_checkpoint(Path(path))
+    ckpt_path = pretrained_checkpoint(str(path)) if is_pretrained(str(path)) else resolve_checkpoint(Path(path))
     state = load_checkpoint(ckpt_path)  # format, keys, checksums, finite weights
     if not isinstance(state["config"], dict):
         raise StoreError(f"{ckpt_path} holds no config table; use a checkpoint written by topotraj train")
@@ -191,6 +193,11 @@ class LearnedPredictor:
         modes, probs = cast(ZooModel, self.model).modes(out)
         return modes.float().cpu().numpy(), probs.float().cpu().numpy()
 
+    @torch.no_grad()
+    def outputs(self, batch: EvalBatch, rows: slice | np.ndarray) -> dict[str, torch.Tensor]:
+        """The model's raw outputs (its forward dict: ``heatmap``, ``road_logits``, …) for ``rows`` of ``batch``."""
+        return self._forward(self._inputs(batch, rows))
+
     def _inputs(self, batch: EvalBatch, rows: slice | np.ndarray) -> dict[str, np.ndarray]:
         if batch.store is None or batch.keyframe is None:
             raise ValueError("a learned predictor reads the BEV: the EvalBatch needs its store and keyframe rows")
@@ -276,13 +283,28 @@ def open_predictor(
         return NamedPredictor(spec, spec, lambda b: predict(spec, b.past, b.route_past, b.route))
     loaded = load_model(spec, device, overrides)
     learned = LearnedPredictor.from_loaded(loaded, device, batch_size, seed=seed)
-    return NamedPredictor(loaded.name, f"{loaded.name} ({spec})", learned, run_info(loaded, device), learned)
+    return NamedPredictor(loaded.name, model_label(spec, loaded), learned, run_info(loaded, device), learned)
+
+
+def run_folder_of(checkpoint: Path) -> Path:
+    """The run folder a checkpoint belongs to: ``RUN/checkpoints/x.pt`` → RUN; a shipped model's folder otherwise."""
+    return checkpoint.parent.parent if checkpoint.parent.name == "checkpoints" else checkpoint.parent
+
+
+def model_label(spec: str, loaded: LoadedModel) -> str:
+    """What tables and pictures call a trained model: its name and its run's name (not the run's whole path),
+    with the checkpoint when one was named: ``topotraj (lite-e40)``, ``topotraj (lite-e40, last.pt)``,
+    ``topotraj (pretrained:kitti-sim-lite)``."""
+    if is_pretrained(spec):
+        return f"{loaded.name} ({spec})"
+    run = run_folder_of(loaded.checkpoint).name
+    return f"{loaded.name} ({run})" if Path(spec).is_dir() else f"{loaded.name} ({run}, {loaded.checkpoint.name})"
 
 
 def run_info(loaded: LoadedModel, device: str) -> dict:
     """The report's ``model_run`` entry: which run, checkpoint and config, with their SHA-256, and the
     stores it was trained on."""
-    run_dir = loaded.checkpoint.parent.parent
+    run_dir = run_folder_of(loaded.checkpoint)
     run_json = run_dir / "run.json"
     meta = json.loads(run_json.read_text()) if run_json.exists() else {}
     config = loaded.cfg.to_dict()

@@ -137,13 +137,17 @@ beside run folders; listed here so the CLI's help names them without importing n
 
 
 def check_predictor(spec: str) -> None:
-    """Refuse a ``--model`` that is neither a non-learned predictor nor an existing path (a run folder or a
-    checkpoint), in one line — without torch, so the CLI can refuse it before loading anything."""
+    """Refuse a ``--model`` that is neither a non-learned predictor, a shipped model (``pretrained:NAME``) nor an
+    existing path (a run folder or a checkpoint), in one line — without torch, so the CLI can refuse it before loading anything."""
     from pathlib import Path
 
+    from topotraj.models.shipped import is_pretrained, pretrained_checkpoint
     from topotraj.toolkit.errors import StoreError
 
-    if spec not in NONLEARNED and not Path(spec).exists():
+    if is_pretrained(spec):
+        pretrained_checkpoint(spec)  # refuses an unknown name, listing the shipped ones
+    elif spec not in NONLEARNED and not Path(spec).exists():
         raise StoreError(
-            f"--model {spec!r} is neither a predictor ({', '.join(NONLEARNED)}) nor an existing run folder or checkpoint"
+            f"--model {spec!r} is neither a predictor ({', '.join(NONLEARNED)}), a shipped model (pretrained:NAME) "
+            "nor an existing run folder or checkpoint"
         )
