@@ -156,6 +156,14 @@ def train_with_bars(req: TrainRequest) -> TrainResult:
     with bars:
         res = train(req, on_step, on_epoch, on_note)
     if main:
+        from rich.markup import escape
+
+        from topotraj.models.training.degenerate import summary
+
+        line = summary(res.degenerate)
+        console.print(
+            f"[bold red]{escape(line)}[/]" if res.degenerate and res.degenerate["flagged"] else escape(line), highlight=False
+        )
         best = f"best val FDE {res.best_fde:.3f} m" if res.best_fde is not None else "no --val: best.pt = lowest training loss"
         console.print(
             f"done: {res.epochs_done} epochs in {out} ({best}); evaluate with: topotraj eval --model {out} --data STORES"

@@ -54,7 +54,9 @@ def test_the_scale_bar_is_as_long_as_its_label_says():
     img = np.zeros((PAPER_GRID.shape[0] * 2, PAPER_GRID.shape[1] * 2, 3), np.uint8)
     x0, y0, x1, y1 = draw_scale_bar(img, PAPER_GRID, scale=2)
     bar = np.flatnonzero((img[y1 - 8, x0:x1] == 255).all(axis=-1))  # the bar's middle row
-    assert abs(int(np.ptp(bar)) - 10.0 / PAPER_GRID.cell_m * 2) <= 5  # 10 m at 0.16 m a cell, 2 pixels a cell; end ticks 2 px wide
+    assert (
+        abs(int(np.ptp(bar)) - 10.0 / PAPER_GRID.cell_m * 2) <= 5
+    )  # 10 m at 0.16 m a cell, 2 pixels a cell; end ticks 2 px wide
     assert x1 <= img.shape[1] and y1 <= img.shape[0]
 
 

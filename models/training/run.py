@@ -39,6 +39,7 @@ from topotraj.toolkit.version import TOOL_VERSION
 
 from . import distributed as dist_env
 from .checkpoint import RESUME_KEYS, checkpoint_dir, load_checkpoint, save_checkpoint, store_identity, write_json, write_text
+from .degenerate import check_model
 from .engine import EpochSums, NonFinite, StepSettings, train_one_epoch, validate
 from .run_folder import Change, check_resume, has_checkpoint, prepare_run_folder, read_log, run_lock, write_log
 from .schedule import build_optimizer, build_scheduler
@@ -75,6 +76,7 @@ class TrainResult:
     epochs_done: int
     best_fde: float | None
     log: list[dict[str, float]]
+    degenerate: dict[str, Any] | None = None  # the degenerate-model check (degenerate.check_model), rank 0
 
 
 EpochCallback = Callable[[int, dict[str, float]], None]
@@ -555,7 +557,15 @@ def train(
         finally:
             if flush:
                 torch.set_flush_denormal(False)  # the process's default again: it is global state
-    return TrainResult(out, book.epoch, book.best.value if book.best.metric == "val_FDE" else None, book.log)
+        record = _check_degenerate(s) if env.is_main else None
+    return TrainResult(out, book.epoch, book.best.value if book.best.metric == "val_FDE" else None, book.log, record)
+
+
+def _check_degenerate(s: Session) -> dict[str, Any] | None:
+    """The degenerate-model check on the last weights (validation stores, else training stores), into run.json."""
+    record = check_model(s.predictor, s.data.val_paths or s.data.train_paths)
+    write_json(s.out / "run.json", {**s.data.meta, "parameters": count_parameters(s.core), "degenerate": record})
+    return record
 
 
 _TB: dict[Path, object] = {}
