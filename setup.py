@@ -25,7 +25,8 @@ setup(
         "topotraj.toolkit": ["py.typed"],
         # topotraj click's page and the vendored Leaflet (no CDN at run time)
         "topotraj.toolkit.click": ["static/*.html", "static/*.js", "static/*.css", "static/leaflet/*", "static/leaflet/images/*"],
-        "topotraj.models": ["py.typed", "configs/*.toml"],
+        # the shipped models (--model pretrained:NAME): weights-only checkpoint, run.json, config.toml, card
+        "topotraj.models": ["py.typed", "configs/*.toml", "pretrained/*/*"],
         "topotraj.cli": ["py.typed"],
         "topotraj.schemas": ["*.json", "foxglove/*.json", "foxglove/README.md"],
     },

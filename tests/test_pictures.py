@@ -106,6 +106,7 @@ def store(tmp_path_factory):
     return ingest_recording(drive, root / "s", load_map(clicks), IngestOptions(grid=GRID)).store
 
 
+@pytest.mark.integration
 def test_eval_pictures_have_the_legend_a_scale_bar_and_spread_samples(store, tmp_path):
     pics = tmp_path / "pics"
     topotraj("eval", "--model", "const-vel", "--model", "route", "--data", store, "--pictures", pics, "--samples", "3")

@@ -212,6 +212,19 @@ def load_checkpoint(
     return state
 
 
+WEIGHT_KEYS = (*MODEL_KEYS, "buffers", "epoch", "model_name", "tool_version", "best")
+"""What a weights-only checkpoint keeps: all that ``load_model`` reads, and the epoch it was taken at."""
+
+
+def export_weights(src: Path, dst: Path) -> Path:
+    """A run's checkpoint (checked on reading) → a weights-only one at ``dst``: weights, fitted buffers, config,
+    grid, label parameters and epoch, without the optimiser, schedule, RNG state and log (a third of the size;
+    it cannot be resumed, only used). Written atomically and checksummed like every checkpoint."""
+    state = load_checkpoint(src)
+    save_checkpoint({k: state[k] for k in WEIGHT_KEYS if k in state}, Path(dst))
+    return Path(dst)
+
+
 def check_grid(checkpoint_grid: dict, data_grid: BevGrid, where: str) -> None:
     """Refuse data whose grid differs from the one a model was trained on, naming the numbers."""
     diff = [f"{k} {m:g} (model) vs {d:g} (data)" for k, m, d in data_grid.differences(checkpoint_grid)]
