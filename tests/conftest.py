@@ -65,6 +65,9 @@ LONG_FILES = (
     "test_bad_outputs",
     "test_history",
     "test_lidar_packets",
+    "test_pretrained",
+    "test_pictures",
+    "test_degenerate",
 )
 
 
