@@ -14,6 +14,7 @@ prints the verdict and records it in run.json as ``degenerate``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ import torch
 
 from topotraj.models.predictor import LearnedPredictor
 from topotraj.toolkit.eval.evaluate import EvalBatch, load_batch
+from topotraj.toolkit.shards.remote import RemotePath
 from topotraj.toolkit.shards.store import ShardStore
 
 MIN_SPREAD_RATIO = 0.2
@@ -91,7 +93,9 @@ def _subsample(batches: list[EvalBatch], limit: int) -> list[EvalBatch]:
 
 
 @torch.no_grad()
-def check_model(predictor: LearnedPredictor, stores: list[Path], limit: int = MAX_SAMPLES) -> dict[str, Any] | None:
+def check_model(
+    predictor: LearnedPredictor, stores: Sequence[Path | RemotePath], limit: int = MAX_SAMPLES
+) -> dict[str, Any] | None:
     """:func:`verdict` over at most ``limit`` labelled samples of ``stores`` (evenly spaced); None without samples."""
     model = predictor.model
     was_training = model.training
@@ -118,7 +122,7 @@ def check_model(predictor: LearnedPredictor, stores: list[Path], limit: int = MA
     finally:
         model.train(was_training)
     heat_mean = float(np.mean(np.concatenate(entropy))) if entropy else None
-    return {"stores": [Path(p).name for p in stores], **verdict(np.concatenate(pred_end), np.concatenate(truth_end), heat_mean)}
+    return {"stores": [p.name for p in stores], **verdict(np.concatenate(pred_end), np.concatenate(truth_end), heat_mean)}
 
 
 def summary(record: dict[str, Any] | None) -> str:
