@@ -74,8 +74,6 @@ def train_command(
 ) -> None:
     """Train a model on labelled LiDAR stores; every epoch writes checkpoints/last.pt (and best.pt)."""
     from topotraj.models.config import apply_overrides, config_from_dict, load_config
-    from topotraj.models.training.run import TrainingInterrupted, TrainRequest
-    from topotraj.models.training.run_folder import read_run
 
     sets = list(overrides or [])
     if model:
@@ -84,7 +82,11 @@ def train_command(
         sets.append(f"train.epochs={epochs}")
     if seed is not None:
         sets.append(f"train.seed={seed}")
-    saved = read_run(out) if resume else None
+    saved = None
+    if resume:  # run_folder reads checkpoints (torch): imported only here, so a refusal of a new run stays quick
+        from topotraj.models.training.run_folder import read_run
+
+        saved = read_run(out)
     if saved is not None:  # the run's own config, stores and device; a flag given changes them (train checks and names it)
         cfg = (
             load_config(config, sets)
@@ -108,6 +110,8 @@ def train_command(
     data_locs = [location(d, storage_options, cache_dir, cache_size) for d in data or []]
     val_locs = [location(v, storage_options, cache_dir, cache_size) for v in val or []]
     refuse_no_samples(data_locs)
+    from topotraj.models.training.run import TrainingInterrupted, TrainRequest  # torch: after the refusals
+
     req = TrainRequest(data=data_locs, out=out, cfg=cfg, val=val_locs, resume=resume, device=device or "cpu", until_epoch=until)
     try:
         train_with_bars(req)
