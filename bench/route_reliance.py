@@ -35,11 +35,15 @@ def turning(data: Path, turn_m: float) -> dict[tuple[str, int], bool]:
 
 
 def predictor(name: str) -> str:
-    """A CSV ``model`` cell as a row name: a baseline's name, a trained model's run folder ("mtp (runs/cnn/
-    checkpoints/last.pt)" → "cnn"), so two runs of one architecture stay apart."""
+    """A CSV ``model`` cell as a row name: a baseline's name, a trained model's run name ("topotraj (cnn,
+    last.pt)" → "cnn"; the older form "mtp (runs/cnn/checkpoints/last.pt)" → "cnn"), so two runs of one
+    architecture stay apart."""
     if " (" not in name or not name.endswith(")"):
         return name
-    checkpoint = Path(name[name.index(" (") + 2 : -1])
+    inner = name[name.index(" (") + 2 : -1]
+    if ", " in inner:  # eval's label: "ARCH (RUN NAME, CHECKPOINT FILE)"
+        return inner.split(", ")[0]
+    checkpoint = Path(inner)
     return checkpoint.parent.parent.name if checkpoint.parent.name == "checkpoints" else name.split(" (")[0]
 
 

@@ -68,6 +68,7 @@ def test_route_reliance_keeps_two_runs_of_one_architecture_apart():
     assert mod.predictor("mtp (/r/runs/mtp/checkpoints/last.pt)") == "mtp"
     assert mod.predictor("mtp (/elsewhere/model.pt)") == "mtp"
     assert mod.predictor("const-vel") == "const-vel"
+    assert mod.predictor("topotraj (topotraj-history, last.pt)") == "topotraj-history"  # eval's label: the run name
 
 
 def test_rows_without_a_report_keep_the_numbers_an_earlier_run_folder_gave_them():
