@@ -74,17 +74,9 @@ def ingest_command(
         ),
     ),
     no_lidar: bool = typer.Option(False, "--no-lidar", help="Ingest poses and labels only, skip the LiDAR BEV."),
-    workers: int = typer.Option(1, "--workers", min=1, help="Recordings ingested in parallel (processes; --engine process)."),
-    engine: str = typer.Option(
-        "process",
-        "--engine",
-        help="Where recordings are ingested: local (this process), process (--workers processes), ray (a Ray cluster).",
-    ),
-    ray_address: Optional[str] = typer.Option(
-        None,
-        "--ray-address",
-        help="--engine ray: auto (the cluster of this machine) or ray://HOST:PORT; absent: a local Ray for this run.",
-    ),
+    workers: int = workers_flag("recordings"),
+    engine: str = engine_flag("recordings"),
+    ray_address: Optional[str] = ray_address_flag(),
     storage_options: Optional[List[str]] = storage_option_flag(),
     crs: Optional[str] = typer.Option(
         None, "--crs", help="Projected CRS for the poses, e.g. EPSG:32632 (default: the UTM zone of the data)."
